@@ -1,0 +1,107 @@
+"""SE(3) helpers. Poses are 4x4 float64 arrays named by frame: ``T_map_lidar`` maps points
+from the lidar frame into the map frame. Angles are radians unless a name says ``_deg``."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "make_T",
+    "T_from_xyzrpy",
+    "xyzrpy_from_T",
+    "T_from_xyz_quat",
+    "xyz_quat_from_T",
+    "invert_T",
+    "transform_points",
+    "rotation_angle_deg",
+    "translation_error",
+    "exp_se3",
+    "log_se3",
+    "interpolate_T",
+]
+
+
+def make_T(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
+    """Build a 4x4 transform from a 3x3 rotation and a translation."""
+    T = np.eye(4)
+    if R is not None:
+        T[:3, :3] = R
+    if t is not None:
+        T[:3, 3] = np.asarray(t, dtype=float).reshape(3)
+    return T
+
+
+def T_from_xyzrpy(x: float, y: float, z: float, roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Transform from translation and roll/pitch/yaw (radians, applied as Rz(yaw) Ry(pitch) Rx(roll))."""
+    R = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+    return make_T(R, [x, y, z])
+
+
+def xyzrpy_from_T(T: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`T_from_xyzrpy`: returns ``[x, y, z, roll, pitch, yaw]``."""
+    yaw, pitch, roll = Rotation.from_matrix(T[:3, :3]).as_euler("ZYX")
+    return np.array([T[0, 3], T[1, 3], T[2, 3], roll, pitch, yaw])
+
+
+def T_from_xyz_quat(xyz: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
+    """Transform from translation and a unit quaternion in (x, y, z, w) order (TUM, ROS)."""
+    return make_T(Rotation.from_quat(quat_xyzw).as_matrix(), xyz)
+
+
+def xyz_quat_from_T(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Translation and (x, y, z, w) quaternion of a transform."""
+    return T[:3, 3].copy(), Rotation.from_matrix(T[:3, :3]).as_quat()
+
+
+def invert_T(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid transform (exact, without a general matrix inverse)."""
+    R = T[..., :3, :3]
+    t = T[..., :3, 3]
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(R, -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def transform_points(T_to_from: np.ndarray, points_xyz: np.ndarray) -> np.ndarray:
+    """Map (N,3) points from frame ``from`` into frame ``to``."""
+    return points_xyz @ T_to_from[:3, :3].T + T_to_from[:3, 3]
+
+
+def rotation_angle_deg(T_or_R: np.ndarray) -> float:
+    """Angle of the rotation part, in degrees (0 for identity)."""
+    R = T_or_R[:3, :3]
+    cos = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos)))
+
+
+def translation_error(T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """Euclidean distance between the translations of two transforms."""
+    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
+
+
+def exp_se3(xi: np.ndarray) -> np.ndarray:
+    """Transform from a 6-vector ``[tx, ty, tz, rx, ry, rz]`` (translation, rotation vector).
+
+    Translation is applied directly (not through the SE(3) left Jacobian), which matches how
+    the NDT parameterisation and most pose perturbations in this package are defined."""
+    xi = np.asarray(xi, dtype=float)
+    return make_T(Rotation.from_rotvec(xi[3:6]).as_matrix(), xi[:3])
+
+
+def log_se3(T: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`exp_se3`."""
+    return np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_rotvec()])
+
+
+def interpolate_T(T_a: np.ndarray, T_b: np.ndarray, fraction: float) -> np.ndarray:
+    """Pose a ``fraction`` of the way from ``T_a`` to ``T_b`` (slerp on rotation, lerp on translation)."""
+    from scipy.spatial.transform import Slerp
+
+    rots = Rotation.from_matrix(np.stack([T_a[:3, :3], T_b[:3, :3]]))
+    R = Slerp([0.0, 1.0], rots)([fraction]).as_matrix()[0]
+    t = (1.0 - fraction) * T_a[:3, 3] + fraction * T_b[:3, 3]
+    return make_T(R, t)

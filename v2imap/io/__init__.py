@@ -1,0 +1,1 @@
+"""Every file and bag access of v2imap lives in this package."""

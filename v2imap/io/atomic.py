@@ -1,0 +1,102 @@
+"""Atomic writes and output folders: nothing half-written, nothing overwritten by accident."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+from ..errors import OutputExistsError, UsageError
+
+__all__ = ["atomic_write", "write_text", "write_bytes", "write_json", "write_yaml",
+           "prepare_output_dir", "check_not_input"]
+
+
+@contextlib.contextmanager
+def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
+    """Open a temporary file beside ``path``; rename it over ``path`` only on success."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    with atomic_write(path, "wb") as fh:
+        fh.write(data)
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+    with atomic_write(path, "w") as fh:
+        fh.write(text)
+
+
+def _jsonable(value: Any) -> Any:
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, float) and value != value:  # NaN is not JSON
+        return None
+    return value
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> None:
+    """Write JSON (numpy arrays and scalars converted, NaN as null) atomically."""
+    write_text(path, json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n")
+
+
+def write_yaml(path: str | os.PathLike, obj: Any) -> None:
+    import yaml
+
+    write_text(path, yaml.safe_dump(_jsonable(obj), sort_keys=False))
+
+
+def check_not_input(output: str | os.PathLike, inputs: list[str | os.PathLike]) -> None:
+    """Refuse an output path that is, contains or lies inside one of the inputs."""
+    out = Path(output).resolve()
+    for inp in inputs:
+        p = Path(inp).resolve()
+        # An input inside the output folder would be deleted by --force.
+        if out == p or p.is_relative_to(out):
+            raise UsageError(f"output {output} would overwrite input {inp}: choose another -o")
+
+
+def prepare_output_dir(path: str | os.PathLike, *, force: bool = False,
+                       resume: bool = False, inputs: list[str | os.PathLike] = ()) -> Path:
+    """Create an output folder. An existing non-empty one needs ``force`` (which empties it)
+    or ``resume`` (which keeps it for a job to continue)."""
+    out = Path(path)
+    check_not_input(out, list(inputs))
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"output {out} exists and is not a folder: remove it or choose another -o")
+    if out.exists() and any(out.iterdir()):
+        if resume:
+            return out
+        if not force:
+            raise OutputExistsError(f"output folder {out} already exists: pass --force to replace it")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
