@@ -35,14 +35,14 @@ log = logging.getLogger("v2imap")
 # (stage name, "module:function") in the order they run.
 STAGES: list[tuple[str, str]] = [
     ("simulate", "v2imap.sim.demo_stage:run"),
-    ("extract", "v2imap.io.demo_stage:run"),
+    ("extract", "v2imap.io.demo_stage:run_extract"),
     ("filter", "v2imap.io.demo_stage:run_filter"),
-    ("build-map", "v2imap.maps.demo_stage:run_build_map"),
-    ("localize", "v2imap.maps.demo_stage:run_localize"),
+    ("build-map", "v2imap.maps.demo_map:run"),
+    ("localize", "v2imap.maps.demo_localize:run"),
     ("calibrate", "v2imap.calib.demo_stage:run"),
-    ("detect", "v2imap.detect.demo_stage:run_detect"),
-    ("fuse", "v2imap.detect.demo_stage:run_fuse"),
-    ("evaluate", "v2imap.detect.demo_stage:run_evaluate"),
+    ("detect", "v2imap.detect.demo_detect:run_detect"),
+    ("fuse", "v2imap.detect.demo_detect:run_fuse"),
+    ("evaluate", "v2imap.detect.demo_evaluate:run"),
 ]
 
 

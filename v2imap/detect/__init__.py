@@ -1,0 +1,1 @@
+"""3D detection, V2I late fusion and evaluation."""

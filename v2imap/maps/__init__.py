@@ -1,0 +1,1 @@
+"""NDT registration, map building and localization."""

@@ -1,0 +1,1 @@
+"""The built-in synthetic intersection with exact ground truth."""
