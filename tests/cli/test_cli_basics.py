@@ -28,3 +28,16 @@ def test_unknown_command_is_usage_error():
     proc = _run("no-such-command")
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
+
+
+def test_help_imports_no_heavy_library():
+    code = (
+        "import sys\n"
+        "from v2imap.cli import main\n"
+        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "heavy = [m for m in ('open3d', 'cv2', 'pycolmap', 'onnxruntime', 'numba', 'rosbags', 'matplotlib') if m in sys.modules]\n"
+        "print('HEAVY:' + ','.join(heavy))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "HEAVY:"
