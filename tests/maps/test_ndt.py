@@ -1,0 +1,380 @@
+"""NDT engine: derivatives vs finite differences, kernels vs the numpy twin, recovery of known
+transforms, incremental maps, degeneracy, bad inputs, and the real HDL-32 pair."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from v2imap.errors import InputError, RegistrationError, UsageError
+from v2imap.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg, transform_points
+from v2imap.maps import _kernels as K
+from v2imap.maps import _reference as REF
+from v2imap.maps.ndt import (NEIGHBOR_SEARCHES, NdtMap, NdtOptions, _apply, gauss_constants,
+                             ndt_align, score_pose)
+
+
+# ---------------------------------------------------------------------------------------------
+# synthetic geometry: ground, two buildings, poles, a ramp (points on surfaces, 1 cm noise)
+
+def _rect(rng, n, origin, u, v):
+    a, b = rng.random(n), rng.random(n)
+    return origin + a[:, None] * u + b[:, None] * v
+
+
+def _box(rng, n, lo, hi):
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    dx, dy, dz = hi - lo
+    faces = [  # four walls and the roof
+        (lo, [dx, 0, 0], [0, 0, dz]), (lo + [0, dy, 0], [dx, 0, 0], [0, 0, dz]),
+        (lo, [0, dy, 0], [0, 0, dz]), (lo + [dx, 0, 0], [0, dy, 0], [0, 0, dz]),
+        (lo + [0, 0, dz], [dx, 0, 0], [0, dy, 0])]
+    areas = np.array([np.linalg.norm(np.cross(u, v)) for _, u, v in faces])
+    counts = rng.multinomial(n, areas / areas.sum())
+    return np.vstack([_rect(rng, c, np.asarray(o, float), np.asarray(u, float), np.asarray(v, float))
+                      for (o, u, v), c in zip(faces, counts)])
+
+
+def _pole(rng, n, x, y, r=0.15, h=4.0):
+    a, z = rng.random(n) * 2 * np.pi, rng.random(n) * h
+    return np.stack([x + r * np.cos(a), y + r * np.sin(a), z], axis=1)
+
+
+def scene(rng, n=24000, noise=0.01):
+    parts = [
+        _rect(rng, n // 3, np.array([-15.0, -15.0, 0.0]), np.array([30.0, 0, 0]), np.array([0, 30.0, 0])),
+        _box(rng, n // 4, [4, -3, 0], [10, 4, 5]),
+        _box(rng, n // 5, [-11, 3, 0], [-5, 9, 3.5]),
+        _rect(rng, n // 12, np.array([-12.0, -12.0, 0.0]), np.array([6.0, 0, 1.5]), np.array([0, 5.0, 0])),
+    ]
+    parts += [_pole(rng, n // 60, x, y) for x, y in ((-3, -6), (2, 8), (-7, -2), (12, -10))]
+    pts = np.vstack(parts)
+    return pts + rng.normal(0, noise, pts.shape)
+
+
+def corridor(rng, n=15000, noise=0.005):
+    """Two long parallel walls and a floor along x: x-translation is unobservable."""
+    L = 60.0
+    parts = [_rect(rng, n // 3, np.array([-L / 2, -2.0, 0.0]), np.array([L, 0, 0]), np.array([0, 0, 3.0])),
+             _rect(rng, n // 3, np.array([-L / 2, 2.0, 0.0]), np.array([L, 0, 0]), np.array([0, 0, 3.0])),
+             _rect(rng, n // 3, np.array([-L / 2, -2.0, 0.0]), np.array([L, 0, 0]), np.array([0, 4.0, 0]))]
+    pts = np.vstack(parts)
+    return pts + rng.normal(0, noise, pts.shape)
+
+
+def err(Ta, Tb):
+    return float(np.linalg.norm(Ta[:3, 3] - Tb[:3, 3])), rotation_angle_deg(invert_T(Ta) @ Tb)
+
+
+@pytest.fixture(scope="module")
+def small():
+    rng = np.random.default_rng(1)
+    tgt = scene(rng, 20000)
+    src = scene(rng, 1500)
+    return NdtMap.build(tgt, 1.0), src
+
+
+# ---------------------------------------------------------------------------------------------
+# derivatives
+
+
+@pytest.mark.parametrize("search", ["DIRECT7", "RADIUS"])
+def test_gradient_and_hessian_match_finite_differences(small, search):
+    m, src = small
+    lvl = m.level(1.0)
+    d1, d2 = gauss_constants(1.0)
+    off = K.OFFSETS[search]
+    radius = 1.0 if search == "RADIUS" else 0.0
+    T = T_from_xyzrpy(0.12, -0.07, 0.03, 0.01, -0.02, 0.05)
+
+    def ev(Tp):
+        R = np.ascontiguousarray(Tp[:3, :3])
+        t = np.ascontiguousarray(Tp[:3, 3])
+        return K.score_derivatives(src, R, t, 1.0, radius, *lvl.kernel_args(), off, d1, d2)
+
+    s0, g0, H0, _ = ev(T)
+    h = 1e-6
+    g_fd = np.zeros(6)
+    G = np.zeros((6, 6))
+    for i in range(6):
+        e = np.zeros(6)
+        e[i] = h
+        sp, gp, _, _ = ev(_apply(T, e))
+        sm, gm, _, _ = ev(_apply(T, -e))
+        g_fd[i] = (sp - sm) / (2 * h)
+        G[:, i] = (gp - gm) / (2 * h)
+    assert np.allclose(g0, g_fd, rtol=1e-5, atol=1e-5 * np.abs(g0).max())
+    # the gradient at T(δ) is taken w.r.t. a perturbation there, which differs from ∂/∂δ by an
+    # antisymmetric first-order term (Exp(ω+ε) ≈ Exp((I + ½[ω]x) ε) Exp(ω)): symmetrise
+    assert np.allclose(H0, 0.5 * (G + G.T), rtol=1e-4, atol=1e-5 * np.abs(H0).max())
+
+
+@pytest.mark.parametrize("search", NEIGHBOR_SEARCHES)
+def test_kernels_match_numpy_twin(small, search):
+    m, src = small
+    lvl = m.level(1.0)
+    d1, d2 = gauss_constants(1.0)
+    off = K.OFFSETS[search]
+    radius = 1.0 if search == "RADIUS" else 0.0
+    T = T_from_xyzrpy(0.3, 0.2, -0.05, 0.02, 0.01, -0.1)
+    R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
+    s, g, H, nb = K.score_derivatives(src, R, t, 1.0, radius, *lvl.kernel_args(), off, d1, d2)
+    rs, rg, rH, rnb = REF.score_derivatives_ref(src, R, t, lvl, off, radius, d1, d2)
+    assert nb == rnb and nb > 0.5 * len(src)
+    assert s == pytest.approx(rs, rel=1e-10)
+    assert np.allclose(g, rg, rtol=1e-9, atol=1e-9 * np.abs(rg).max())
+    assert np.allclose(H, rH, rtol=1e-9, atol=1e-9 * np.abs(rH).max())
+    km = K.score_metrics(src, R, t, 1.0, radius, *lvl.kernel_args(), off, d1, d2)
+    rm = REF.score_metrics_ref(src, R, t, lvl, off, radius, d1, d2)
+    assert km[2] == rm[2]
+    assert np.allclose([km[0], km[1], km[3], km[4]], [rm[0], rm[1], rm[3], rm[4]], rtol=1e-10)
+    assert km[0] == pytest.approx(s, rel=1e-12)
+
+
+def test_gaussians_match_direct_computation():
+    rng = np.random.default_rng(5)
+    pts = scene(rng, 4000) + [200.0, -300.0, 10.0]  # far from the origin: sums stay exact
+    m = NdtMap.build(pts, 2.0, min_points_per_voxel=6)
+    lvl = m.level(2.0)
+    ijk = np.floor(pts / 2.0).astype(int)
+    checked = 0
+    for key in {tuple(k) for k in ijk[:200]}:
+        sel = pts[np.all(ijk == key, axis=1)]
+        v = K.insert_voxels(lvl.table_keys.copy(), lvl.table_vals.copy(), np.array([key]), 10**9)[0][0]
+        if len(sel) < 6:
+            assert lvl.valid[v] == 0
+            continue
+        lam, V = np.linalg.eigh(np.cov(sel.T))
+        lam = np.maximum(lam, 0.01 * lam[2])
+        C = np.linalg.inv(V @ np.diag(lam) @ V.T)
+        ic = lvl.icov[v]
+        assert np.allclose(lvl.means[v], sel.mean(0), atol=1e-9)
+        assert np.allclose(ic, [C[0, 0], C[0, 1], C[0, 2], C[1, 1], C[1, 2], C[2, 2]], rtol=1e-6)
+        checked += 1
+    assert checked > 20
+
+
+# ---------------------------------------------------------------------------------------------
+# alignment
+
+
+@pytest.fixture(scope="module")
+def pair():
+    rng = np.random.default_rng(7)
+    tgt = scene(rng, 30000, noise=0.005)
+    world_src = scene(rng, 12000, noise=0.005)  # a different sampling of the same scene
+    return NdtMap.build(tgt, 1.0), world_src
+
+
+@pytest.mark.parametrize("xyzrpy", [(0.4, -0.3, 0.05, 0.01, -0.01, 0.08),
+                                    (1.0, 0.5, 0.0, 0.0, 0.0, np.radians(5)),
+                                    (-2.5, 1.5, 0.1, 0.02, 0.0, np.radians(-14))])
+def test_recovers_known_transform(pair, xyzrpy):
+    m, world_src = pair
+    T_true = T_from_xyzrpy(*xyzrpy)  # T_target_source
+    src = transform_points(invert_T(T_true), world_src)
+    r = ndt_align(src, m)
+    assert r.converged, r.reason
+    dt, dr = err(r.T_target_source, T_true)
+    assert dt <= 0.005 and dr <= 0.02
+    assert not r.hit_max_iterations and r.reason == ""
+    assert r.inlier_ratio > 0.9 and not r.degenerate
+    tp, nvtl = score_pose(src, m, r.T_target_source)
+    assert tp == pytest.approx(r.transform_probability, rel=1e-12)
+    assert nvtl == pytest.approx(r.nvtl, rel=1e-12)
+    assert 0 < r.nvtl <= -gauss_constants(1.0)[0]
+    assert np.all(np.linalg.eigvalsh(r.covariance) > 0)
+
+
+@pytest.mark.parametrize("search", ["DIRECT1", "DIRECT26", "RADIUS"])
+def test_every_search_mode_recovers(pair, search):
+    m, world_src = pair
+    T_true = T_from_xyzrpy(0.3, 0.2, 0.0, 0.0, 0.0, 0.04)
+    src = transform_points(invert_T(T_true), world_src)
+    r = ndt_align(src, m, options=NdtOptions(neighbor_search=search))
+    assert r.converged, r.reason
+    dt, dr = err(r.T_target_source, T_true)
+    assert dt <= 0.01 and dr <= 0.05
+
+
+def test_result_does_not_depend_on_thread_count(pair):
+    m, world_src = pair
+    src = transform_points(invert_T(T_from_xyzrpy(0.5, 0.1, 0, 0, 0, 0.1)), world_src)
+    a = ndt_align(src, m, options=NdtOptions(num_threads=1))
+    b = ndt_align(src, m, options=NdtOptions(num_threads=2))
+    assert np.array_equal(a.T_target_source, b.T_target_source)
+    assert a.iterations == b.iterations and np.array_equal(a.hessian, b.hessian)
+
+
+def test_incremental_map_equals_full_build():
+    rng = np.random.default_rng(3)
+    pts = scene(rng, 6000)
+    full = NdtMap.build(pts, [0.5, 1.0])
+    inc = NdtMap.build(pts[:2500], [0.5, 1.0])
+    inc.add_points(pts[2500:4000])
+    inc.add_points(pts[4000:])
+    assert inc.num_points == full.num_points == len(pts)
+    for res in (0.5, 1.0, 2.0, 4.0):  # 2 and 4 are derived from the 1 m / 0.5 m sums
+        a, b = full.level(res), inc.level(res)
+        assert a.num_gaussians == b.num_gaussians > 0
+        src = pts[::7]
+        assert score_pose(src, full, np.eye(4), resolution=res) == pytest.approx(
+            score_pose(src, inc, np.eye(4), resolution=res), rel=1e-9)
+    # a derived 2 m level equals one built at 2 m directly
+    direct = NdtMap.build(pts, 2.0)
+    assert score_pose(pts[::5], direct, np.eye(4)) == pytest.approx(
+        score_pose(pts[::5], full, np.eye(4), resolution=2.0), rel=1e-9)
+    # derived levels keep up with later additions
+    more = scene(np.random.default_rng(4), 2000)
+    full.add_points(more)
+    fresh = NdtMap.build(np.vstack([pts, more]), 2.0)
+    assert score_pose(pts[::5], fresh, np.eye(4)) == pytest.approx(
+        score_pose(pts[::5], full, np.eye(4), resolution=2.0), rel=1e-9)
+
+
+def test_corridor_is_flagged_degenerate_along_its_axis():
+    rng = np.random.default_rng(11)
+    m = NdtMap.build(corridor(rng), 1.0)
+    src = corridor(rng, 6000)
+    r = ndt_align(src, m, init_T_target_source=T_from_xyzrpy(0.0, 0.1, 0.0, 0, 0, 0.01))
+    assert r.degenerate
+    assert abs(r.degenerate_direction[0]) > 0.9  # x translation
+    # the observable part is still recovered
+    assert abs(r.T_target_source[1, 3]) < 0.01 and rotation_angle_deg(r.T_target_source) < 0.05
+
+
+def test_rich_scene_is_not_degenerate(pair):
+    m, world_src = pair
+    r = ndt_align(world_src[::3], m)
+    assert not r.degenerate and r.degeneracy > 1e-2
+
+
+# ---------------------------------------------------------------------------------------------
+# bad inputs
+
+
+def test_empty_source(small):
+    m, _ = small
+    with pytest.raises(RegistrationError, match=r"^the source cloud has 0 points; NDT needs at least 10"):
+        ndt_align(np.zeros((0, 3)), m)
+
+
+def test_tiny_source(small):
+    m, src = small
+    with pytest.raises(RegistrationError, match=r"^the source cloud has 5 points"):
+        ndt_align(src[:5], m)
+
+
+def test_nan_source(small):
+    m, src = small
+    bad = src.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(InputError, match=r"^source cloud has 1 points with NaN or infinite coordinates"):
+        ndt_align(bad, m)
+
+
+def test_nan_map_points():
+    pts = np.ones((20, 3))
+    pts[0, 0] = np.inf
+    with pytest.raises(InputError, match=r"^map points has 1 points with NaN"):
+        NdtMap.build(pts, 1.0)
+
+
+def test_wrong_shape(small):
+    m, src = small
+    with pytest.raises(InputError, match=r"must be an \(N, 3\) array"):
+        ndt_align(src[:, :2], m)
+
+
+def test_empty_map(small):
+    _, src = small
+    with pytest.raises(RegistrationError, match=r"^the target NDT map is empty"):
+        ndt_align(src, NdtMap.build(np.zeros((0, 3)), 1.0))
+
+
+def test_map_without_gaussians(small):
+    _, src = small
+    sparse = np.arange(60, dtype=float).reshape(20, 3) * 5.0  # one point per voxel
+    with pytest.raises(RegistrationError, match=r"^the target map has no voxel with 6\+ points at 1 m"):
+        ndt_align(src, NdtMap.build(sparse, 1.0))
+
+
+def test_no_overlap(small):
+    m, src = small
+    r = ndt_align(src + [1000.0, 0, 0], m)
+    assert not r.converged
+    assert r.reason.startswith("no source point lies near a map voxel") or r.reason.startswith("no overlap")
+    assert np.allclose(r.T_target_source, np.eye(4))
+
+
+def test_far_off_initial_guess_is_never_a_converged_garbage_pose(pair):
+    m, world_src = pair
+    T_true = np.eye(4)
+    for init in (T_from_xyzrpy(0, 0, 0, 0, 0, np.pi), T_from_xyzrpy(14.0, -9.0, 0, 0, 0, 2.0),
+                 T_from_xyzrpy(25.0, 0, 0, 0, 0, 0)):
+        r = ndt_align(world_src[::2], m, init_T_target_source=init)
+        if r.converged:
+            dt, dr = err(r.T_target_source, T_true)
+            assert dt < 0.05 and dr < 0.2, (init, dt, dr)
+        else:
+            assert r.reason
+
+
+def test_bad_options_and_init(small):
+    m, src = small
+    with pytest.raises(UsageError, match="neighbor_search must be one of DIRECT1, DIRECT7, DIRECT26, RADIUS"):
+        ndt_align(src, m, options=NdtOptions(neighbor_search="KDTREE"))
+    with pytest.raises(UsageError, match="init_T_target_source must be a finite 4x4 matrix"):
+        ndt_align(src, m, init_T_target_source=np.full((4, 4), np.nan))
+    with pytest.raises(UsageError, match="is not a rotation matrix"):
+        ndt_align(src, m, init_T_target_source=np.diag([2.0, 1, 1, 1]))
+    with pytest.raises(RegistrationError, match=r"1\.5 m is not an integer multiple"):
+        ndt_align(src, m, options=NdtOptions(resolution=1.5, coarse_to_fine=()))
+    with pytest.raises(UsageError, match="resolutions must be positive"):
+        NdtMap.build(src, 0.0)
+
+
+def test_iteration_cap_is_not_convergence(pair):
+    m, world_src = pair
+    src = transform_points(invert_T(T_from_xyzrpy(2.0, 1.0, 0, 0, 0, 0.2)), world_src)
+    r = ndt_align(src, m, options=NdtOptions(coarse_to_fine=(), max_iterations=2))
+    assert not r.converged and r.hit_max_iterations
+    assert r.reason.startswith("hit max_iterations (2) at 1 m")
+
+
+# ---------------------------------------------------------------------------------------------
+# the real HDL-32 pair (REFERENCE.md)
+
+
+def _pcl_voxel(points, leaf):
+    ijk = np.floor(points.astype(np.float32) * np.float32(1.0 / leaf)).astype(np.int64)
+    _, inv, counts = np.unique(ijk, axis=0, return_inverse=True, return_counts=True)
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, inv.reshape(-1), points)
+    return sums / counts[:, None]
+
+
+def test_hdl32_pair_optimum_and_basin(shared_data):
+    from v2imap.io.clouds import read_cloud
+
+    d = shared_data / "hdl32_pair"
+    tgt = read_cloud(d / "target.pcd").points_xyz
+    src = read_cloud(d / "source.pcd").points_xyz
+    tgt = _pcl_voxel(tgt[np.isfinite(tgt).all(1)], 0.1)
+    src = _pcl_voxel(src[np.isfinite(src).all(1)], 0.1)
+    assert (len(tgt), len(src)) == (15772, 15950)
+    T_ref = np.loadtxt(d / "T_ndt_optimum.txt")
+    m = NdtMap.build(tgt, 1.0)
+    r = ndt_align(src, m)
+    assert r.converged, r.reason
+    dt, dr = err(r.T_target_source, T_ref)
+    # ndt_omp's pose is 1.8 cm / 0.06 deg short of the maximum of the same score (our pose
+    # scores higher in every search mode); see docs/readme/30-register.md
+    assert dt < 0.025 and dr < 0.08
+    assert score_pose(src, m, r.T_target_source)[0] > score_pose(src, m, T_ref)[0]
+    for x, y, yaw in ((1.0, 0.5, 5.0), (3.0, 0.0, 15.0)):
+        P = T_from_xyzrpy(x, y, 0, 0, 0, np.radians(yaw)) @ r.T_target_source
+        rp = ndt_align(src, m, init_T_target_source=P)
+        assert rp.converged, rp.reason
+        dt, dr = err(rp.T_target_source, r.T_target_source)
+        assert dt <= 0.02 and dr <= 0.1

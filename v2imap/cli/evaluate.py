@@ -1,0 +1,51 @@
+"""``v2imap evaluate GT PRED``: KITTI-exact or DAIR-V2X cooperative evaluation of detections."""
+
+from __future__ import annotations
+
+import click
+
+from ._common import force_option
+
+__all__ = ["command"]
+
+
+@click.command("evaluate")
+@click.argument("gt", type=click.Path())
+@click.argument("pred", type=click.Path())
+@click.option("--metric", type=click.Choice(["kitti", "dair"]), default="kitti", show_default=True,
+              help="kitti: official KITTI AP (2D/BEV/3D/AOS, R11/R40, easy/moderate/hard); "
+                   "dair: DAIR-V2X cooperative AP in the vehicle frame + hidden-object recall.")
+@click.option("--classes", multiple=True, metavar="NAME",
+              help="Classes to evaluate (repeat or comma-separate). Default Car Pedestrian "
+                   "Cyclist (kitti), Car (dair).")
+@click.option("-o", "--output", type=click.Path(), default=None, help="Write the report JSON here.")
+@click.option("--plots", type=click.Path(), default=None, help="Folder for PR-curve PNGs.")
+@click.option("--missing-pred", type=click.Choice(["error", "empty"]), default="error",
+              show_default=True, help="A GT frame without prediction file: error, or no detections.")
+@click.option("--baseline", type=click.Path(), default=None,
+              help="dair: a second prediction folder (e.g. vehicle only) evaluated alongside.")
+@click.option("--roadside", type=click.Path(), default=None,
+              help="dair: the roadside detections sent, for the transmission cost (bytes/frame).")
+@force_option
+def command(gt: str, pred: str, metric: str, classes: tuple[str, ...], output: str | None,
+            plots: str | None, missing_pred: str, baseline: str | None, roadside: str | None,
+            force: bool) -> None:
+    """Evaluate the detections in PRED against the ground truth in GT (folders of KITTI
+    label files, one per frame; the GT frame list drives the evaluation)."""
+    from ..detect.evaluation import EvaluateConfig, run_evaluate
+    from ._common import print_table
+
+    names = tuple(c.strip() for item in classes for c in item.split(",") if c.strip()) or None
+    config = EvaluateConfig(gt=gt, pred=pred, metric=metric, classes=names, output=output,
+                            plots=plots, missing_pred=missing_pred, baseline=baseline,
+                            roadside=roadside, force=force)
+    outcome = run_evaluate(config)
+    title = ("KITTI AP (percent; GT = counted objects per difficulty)" if metric == "kitti"
+             else "DAIR-V2X cooperative AP (percent, vehicle frame)")
+    print_table(title, outcome.columns, outcome.rows)
+    if metric == "dair" and outcome.report.get("transmission_bytes_per_frame") is not None:
+        click.echo(f"transmission cost: {outcome.report['transmission_bytes_per_frame']:.1f} bytes/frame")
+    for p in outcome.pictures:
+        click.echo(f"plot: {p}")
+    if output:
+        click.echo(f"report: {output}")

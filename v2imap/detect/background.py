@@ -1,0 +1,532 @@
+"""The built-in ``background`` detector: no weights, only the intersection map.
+
+Pipeline per scan (all geometry in the map frame, whose z axis is up):
+
+1. points into the map frame with the sensor's pose ``T_map_sensor``; range crop;
+2. ground removal: height above a ground grid (per-cell low height of the map, eroded so
+   cells under parked cars inherit the road around them, holes filled from the nearest cell);
+3. background subtraction: a point whose map voxel, or a voxel within ``margin_voxels``, is
+   occupied belongs to the static scene;
+4. clustering of the remaining (foreground) points: connected components of occupied BEV
+   cells (a numba kernel with a numpy twin);
+5. oriented boxes by L-shape fitting (search over headings, closeness criterion), bottom on
+   the ground grid, top at the highest point; class from size; a car seen only partly is
+   completed to the class's prior size away from the sensor (the visible faces are the near
+   ones);
+6. optionally the same on clusters of *static* non-ground points (parked cars are part of the
+   map, so subtraction alone cannot find them): only those whose shape is clearly a vehicle
+   are kept, with a lower score.
+
+Without a map (``BackgroundModel.from_scan_ground``) every non-ground point is foreground and
+only the class shape rules decide; that is the vehicle-only baseline.
+
+Boxes are returned in the sensor frame (``Box3D.transformed``) or, on request, in the map
+frame; the map frame is the one to evaluate a tilted roadside sensor in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..errors import InputError
+from ..geometry import invert_T, transform_points
+from .boxes import Box3D, Detections
+
+__all__ = [
+    "BackgroundOptions",
+    "ClassPrior",
+    "CLASS_PRIORS",
+    "GroundGrid",
+    "BackgroundModel",
+    "voxel_keys",
+    "occupied",
+    "occupied_numpy",
+    "bev_clusters",
+    "bev_clusters_numpy",
+    "fit_lshape",
+    "classify_size",
+    "detect_background",
+]
+
+KEY_OFFSET = 1 << 20
+
+
+@dataclass(frozen=True)
+class ClassPrior:
+    """Typical size (l, w, h) of a class, used to complete partly seen objects."""
+
+    length: float
+    width: float
+    height: float
+
+
+CLASS_PRIORS: dict[str, ClassPrior] = {
+    "Car": ClassPrior(4.4, 1.85, 1.5),
+    "Van": ClassPrior(5.2, 2.0, 2.2),
+    "Truck": ClassPrior(8.0, 2.5, 3.2),
+    "Pedestrian": ClassPrior(0.6, 0.6, 1.75),
+    "Cyclist": ClassPrior(1.8, 0.6, 1.7),
+}
+
+
+@dataclass(frozen=True)
+class BackgroundOptions:
+    """Every knob of the background detector (metres unless named otherwise)."""
+
+    map_voxel: float = 0.3           # occupancy voxel of the map
+    margin_voxels: int = 1           # a point this many voxels from map points is background
+    ground_cell: float = 1.0         # ground grid cell
+    ground_erosion_cells: int = 2    # minimum filter half-width: cells under cars take the road's height
+    ground_clearance: float = 0.2    # points lower than this above the ground are ground
+    max_height: float = 4.5          # points higher than this above the ground are ignored
+    min_range: float = 2.0           # sensor-centred range crop
+    max_range: float = 80.0
+    cluster_cell: float = 0.3        # BEV clustering cell
+    cluster_reach: int = 2           # neighbouring cells that join (Chebyshev)
+    min_points: int = 5              # smallest cluster kept
+    min_height: float = 0.5          # smallest object height
+    heading_step_deg: float = 1.0    # L-shape search step
+    complete_partial: bool = True    # grow partly seen boxes to the class prior
+    static_objects: bool = True      # also report vehicle-shaped clusters of static points
+    static_score_scale: float = 0.6
+    score_points: float = 15.0       # score = n / (n + score_points)
+    use_kernels: bool = True         # numba kernels (False: the numpy twins)
+    output_frame: str = "sensor"     # "sensor" or "map"
+
+
+# ----------------------------------------------------------------------------- voxel occupancy
+
+def voxel_keys(points_xyz: np.ndarray, origin: np.ndarray, voxel: float) -> np.ndarray:
+    """Pack integer voxel indices (21 bits each, offset by 2**20) into int64 keys."""
+    idx = np.floor((np.asarray(points_xyz, dtype=np.float64) - origin) / voxel).astype(np.int64)
+    idx = np.clip(idx + KEY_OFFSET, 1, (1 << 21) - 2)
+    return (idx[:, 0] << 42) | (idx[:, 1] << 21) | idx[:, 2]
+
+
+def occupied_numpy(query_keys: np.ndarray, sorted_keys: np.ndarray, radius: int) -> np.ndarray:
+    """Numpy twin of the occupancy kernel: any voxel within ``radius`` (Chebyshev) occupied."""
+    out = np.zeros(len(query_keys), dtype=bool)
+    if len(sorted_keys) == 0:
+        return out
+    for dx in range(-radius, radius + 1):
+        for dy in range(-radius, radius + 1):
+            for dz in range(-radius, radius + 1):
+                k = query_keys + (dx << 42) + (dy << 21) + dz
+                pos = np.minimum(np.searchsorted(sorted_keys, k), len(sorted_keys) - 1)
+                out |= sorted_keys[pos] == k
+    return out
+
+
+def occupied(query_keys: np.ndarray, sorted_keys: np.ndarray, radius: int, *,
+             use_kernels: bool = True) -> np.ndarray:
+    """True where a query voxel has an occupied voxel within ``radius``."""
+    query_keys = np.ascontiguousarray(query_keys, dtype=np.int64)
+    if len(sorted_keys) == 0 or len(query_keys) == 0:
+        return np.zeros(len(query_keys), dtype=bool)
+    if not use_kernels:
+        return occupied_numpy(query_keys, sorted_keys, radius)
+    from ._kernels import occupied_kernel
+
+    return occupied_kernel(query_keys, np.ascontiguousarray(sorted_keys, dtype=np.int64), int(radius))
+
+
+# ----------------------------------------------------------------------------- ground grid
+
+@dataclass
+class GroundGrid:
+    """Ground height on a regular BEV grid: ``heights[iy, ix]`` at cell ``origin_xy + (ix, iy)·cell``."""
+
+    origin_xy: np.ndarray
+    cell: float
+    heights: np.ndarray
+
+    @classmethod
+    def from_points(cls, points_xyz: np.ndarray, cell: float, erosion_cells: int = 2,
+                    margin: float = 5.0) -> GroundGrid:
+        from scipy import ndimage
+
+        pts = np.asarray(points_xyz, dtype=np.float64)
+        if len(pts) == 0:
+            raise InputError("no points to estimate the ground from: give a non-empty map or scan")
+        lo = pts[:, :2].min(axis=0) - margin
+        hi = pts[:, :2].max(axis=0) + margin
+        shape = (int(np.ceil((hi[1] - lo[1]) / cell)) + 1, int(np.ceil((hi[0] - lo[0]) / cell)) + 1)
+        ix = ((pts[:, 0] - lo[0]) / cell).astype(np.int64)
+        iy = ((pts[:, 1] - lo[1]) / cell).astype(np.int64)
+        grid = np.full(shape, np.inf)
+        np.minimum.at(grid, (iy, ix), pts[:, 2])
+        valid = np.isfinite(grid)
+        # Cells seen only from above an object (a car roof, a canopy) have no ground point:
+        # the minimum over a neighbourhood gives them the height of the road beside them.
+        if erosion_cells > 0:
+            grid = ndimage.minimum_filter(grid, size=2 * erosion_cells + 1, mode="nearest")
+            valid = np.isfinite(grid)
+        if not valid.all():
+            _, (ny, nx) = ndimage.distance_transform_edt(~valid, return_indices=True)
+            grid = grid[ny, nx]
+        return cls(lo, float(cell), grid)
+
+    def height_at(self, xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        ix = np.clip(((xy[:, 0] - self.origin_xy[0]) / self.cell).astype(np.int64), 0,
+                     self.heights.shape[1] - 1)
+        iy = np.clip(((xy[:, 1] - self.origin_xy[1]) / self.cell).astype(np.int64), 0,
+                     self.heights.shape[0] - 1)
+        return self.heights[iy, ix]
+
+
+# ----------------------------------------------------------------------------- background model
+
+@dataclass
+class BackgroundModel:
+    """The static scene: voxel occupancy of the map and its ground grid (map frame)."""
+
+    origin: np.ndarray
+    voxel: float
+    sorted_keys: np.ndarray
+    ground: GroundGrid
+    has_map: bool = True
+    info: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_map(cls, map_points_xyz: np.ndarray, options: BackgroundOptions = BackgroundOptions()
+                 ) -> BackgroundModel:
+        pts = np.asarray(map_points_xyz, dtype=np.float64).reshape(-1, 3)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if len(pts) < 100:
+            raise InputError(f"the map has {len(pts)} points, too few to be a background: "
+                             "pass the map folder that build-map wrote")
+        origin = np.floor(pts.min(axis=0))
+        keys = np.unique(voxel_keys(pts, origin, options.map_voxel))
+        ground = GroundGrid.from_points(_ground_candidates(pts, options), options.ground_cell,
+                                        options.ground_erosion_cells)
+        return cls(origin, options.map_voxel, keys, ground, True,
+                   {"map_points": len(pts), "voxels": len(keys)})
+
+    @classmethod
+    def from_scan_ground(cls, points_xyz: np.ndarray,
+                         options: BackgroundOptions = BackgroundOptions()) -> BackgroundModel:
+        """No map: ground from the scan itself, nothing subtracted (vehicle-only baseline)."""
+        pts = np.asarray(points_xyz, dtype=np.float64).reshape(-1, 3)
+        ground = GroundGrid.from_points(pts, options.ground_cell, options.ground_erosion_cells + 1)
+        return cls(np.zeros(3), options.map_voxel, np.zeros(0, dtype=np.int64), ground, False, {})
+
+    def is_background(self, points_map: np.ndarray, options: BackgroundOptions) -> np.ndarray:
+        if not self.has_map:
+            return np.zeros(len(points_map), dtype=bool)
+        keys = voxel_keys(points_map, self.origin, self.voxel)
+        return occupied(keys, self.sorted_keys, options.margin_voxels, use_kernels=options.use_kernels)
+
+
+def _ground_candidates(pts: np.ndarray, options: BackgroundOptions) -> np.ndarray:
+    # The lowest point of each small cell; walls and roofs only lift cells the erosion fixes.
+    return pts
+
+
+# ----------------------------------------------------------------------------- clustering
+
+def _cells(points_xy: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    c = np.floor(points_xy / cell).astype(np.int64)
+    uniq, inverse = np.unique(c, axis=0, return_inverse=True)
+    return uniq[:, 0], uniq[:, 1], inverse.reshape(-1)
+
+
+def _renumber(labels_per_point: np.ndarray) -> np.ndarray:
+    """Number clusters 0.. by the first point of each (so kernel and twin agree exactly)."""
+    _, first, inverse = np.unique(labels_per_point, return_index=True, return_inverse=True)
+    order = np.argsort(np.argsort(first))
+    return order[inverse.reshape(-1)]
+
+
+def bev_clusters_numpy(points_xy: np.ndarray, cell: float, reach: int = 1) -> np.ndarray:
+    """Numpy/scipy twin: components of a dense BEV occupancy image (``ndimage.label``)."""
+    from scipy import ndimage
+
+    if len(points_xy) == 0:
+        return np.zeros(0, dtype=np.int64)
+    cx, cy, inverse = _cells(np.asarray(points_xy, dtype=np.float64), cell)
+    ox, oy = cx.min(), cy.min()
+    image = np.zeros((cx.max() - ox + 1, cy.max() - oy + 1), dtype=bool)
+    image[cx - ox, cy - oy] = True
+    structure = np.ones((3, 3), dtype=bool)
+    if reach == 1:
+        labelled, _ = ndimage.label(image, structure=structure)
+    else:
+        # Chebyshev reach r: two cells join when within r cells; dilating by r//2 each way
+        # is not exact, so label through a distance graph on the occupied cells instead.
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(np.stack([cx, cy], axis=1).astype(float))
+        pairs = tree.query_pairs(reach + 1e-9, p=np.inf, output_type="ndarray")
+        graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(cx),) * 2)
+        _, comp = connected_components(graph, directed=False)
+        return _renumber(comp[inverse])
+    comp = labelled[cx - ox, cy - oy]
+    return _renumber(comp[inverse])
+
+
+def bev_clusters(points_xy: np.ndarray, cell: float, reach: int = 1, *,
+                 use_kernels: bool = True) -> np.ndarray:
+    """Cluster id per point: points whose BEV cells touch (within ``reach`` cells) share one."""
+    if not use_kernels:
+        return bev_clusters_numpy(points_xy, cell, reach)
+    if len(points_xy) == 0:
+        return np.zeros(0, dtype=np.int64)
+    from ._kernels import bev_components_kernel
+
+    cx, cy, inverse = _cells(np.asarray(points_xy, dtype=np.float64), cell)
+    comp = bev_components_kernel(np.ascontiguousarray(cx), np.ascontiguousarray(cy), int(reach))
+    return _renumber(comp[inverse])
+
+
+# ----------------------------------------------------------------------------- box fitting
+
+def fit_lshape(points_xy: np.ndarray, step_deg: float = 1.0, d0: float = 0.01,
+               max_points: int = 400) -> tuple[float, np.ndarray, np.ndarray]:
+    """Search-based rectangle fitting with the closeness criterion (Zhang et al., 2017).
+
+    Returns the heading ``theta`` in [0, π/2) and the rectangle's extents along the heading
+    axes ``e1 = (cos θ, sin θ)``, ``e2 = (-sin θ, cos θ)``: ``(min1, max1)``, ``(min2, max2)``."""
+    pts = np.asarray(points_xy, dtype=np.float64)
+    if len(pts) > max_points:  # a fixed subsample keeps big clusters cheap and deterministic
+        pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(int)]
+    thetas = np.radians(np.arange(0.0, 90.0, step_deg))
+    c, s = np.cos(thetas), np.sin(thetas)
+    c1 = pts[:, 0:1] * c + pts[:, 1:2] * s          # (N, A)
+    c2 = -pts[:, 0:1] * s + pts[:, 1:2] * c
+    d1 = np.minimum(c1.max(axis=0) - c1, c1 - c1.min(axis=0))
+    d2 = np.minimum(c2.max(axis=0) - c2, c2 - c2.min(axis=0))
+    score = (1.0 / np.maximum(np.minimum(d1, d2), d0)).sum(axis=0)
+    best = int(np.argmax(score))
+    theta = float(thetas[best])
+    e1 = np.array([np.cos(theta), np.sin(theta)])
+    e2 = np.array([-np.sin(theta), np.cos(theta)])
+    full = np.asarray(points_xy, dtype=np.float64)
+    p1, p2 = full @ e1, full @ e2
+    return theta, np.array([p1.min(), p1.max()]), np.array([p2.min(), p2.max()])
+
+
+def classify_size(length: float, width: float, height: float) -> str | None:
+    """Class of a visible extent (``length >= width``); ``None`` when it fits no class.
+
+    The rules accept partly seen objects (a car's side alone is long and thin) and reject
+    walls, poles and tree crowns by their proportions."""
+    if height < 0.5 or height > 4.6:
+        return None
+    if length < 1.1 and width < 1.1:
+        if 1.0 <= height <= 2.1:
+            return "Pedestrian"
+        return "Car" if (length > 0.6 and 0.8 <= height <= 1.8) else None
+    if length <= 2.4 and width < 1.0 and 1.6 < height <= 2.1:
+        return "Cyclist"
+    if width > 3.2 or length > 16.0:
+        return None
+    if length > 6.5 or height > 2.7:
+        if length >= 4.0 and length / max(width, 0.1) >= 1.6 and height >= 2.0:
+            return "Truck"
+        return None
+    if height > 1.9 or length > 5.4:
+        return "Van" if width <= 2.6 else None
+    if height >= 0.8 and width <= 2.4:
+        return "Car"
+    return None
+
+
+def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
+                      options: BackgroundOptions) -> Box3D | None:
+    theta, (min1, max1), (min2, max2) = fit_lshape(pts[:, :2], options.heading_step_deg)
+    top = float(pts[:, 2].max())
+    height = top - ground_z
+    if height > options.max_height - 0.25:
+        return None  # cut by the height window: taller than any vehicle (a tree, a facade)
+    ext1, ext2 = max1 - min1, max2 - min2
+    # Heading along the longer visible extent.
+    if ext2 > ext1:
+        theta += np.pi / 2
+        min1, max1, min2, max2 = min2, max2, -max1, -min1
+        ext1, ext2 = ext2, ext1
+    label = classify_size(ext1, ext2, height)
+    if label is None:
+        return None
+    visible = (float(ext1), float(ext2))
+    e1 = np.array([np.cos(theta), np.sin(theta)])
+    e2 = np.array([-np.sin(theta), np.cos(theta)])
+    rel = pts[:, 2] - ground_z
+    p1 = pts[:, :2] @ e1
+    upper = rel > 0.55 * height
+    upper_ratio = float(np.ptp(p1[upper]) / max(ext1, 1e-6)) if upper.sum() >= 2 else 0.0
+    if label == "Car" and ext1 <= 2.4 and ext2 < 1.0 and height >= 1.3 and upper_ratio < 0.5:
+        # A short, thin, tall object whose upper part is narrow: a rider over a bicycle, not
+        # the solid front of a car (whose windscreen spans nearly its full width).
+        label = "Cyclist"
+    if options.complete_partial and label in ("Car", "Van"):
+        prior = CLASS_PRIORS[label]
+        if ext1 < prior.width + 0.35 and ext2 < 1.0:
+            # Only one short face is visible: that is the car's front or back, seen along
+            # its heading; the car extends away from the sensor.
+            theta += np.pi / 2
+            e1, e2 = e2, -e1
+            min1, max1, min2, max2 = min2, max2, -max1, -min1
+            ext1, ext2 = ext2, ext1
+        p1, p2 = pts[:, :2] @ e1, pts[:, :2] @ e2
+        s1, s2 = float(sensor_xy @ e1), float(sensor_xy @ e2)
+        min1, max1 = _grow(min1, max1, prior.length, s1, p1, rel, height)
+        min2, max2 = _grow(min2, max2, prior.width, s2, pts[:, :2] @ e2, rel, height)
+        ext1, ext2 = max1 - min1, max2 - min2
+    elif options.complete_partial and label in ("Pedestrian", "Cyclist"):
+        prior = CLASS_PRIORS[label]
+        s1, s2 = float(sensor_xy @ e1), float(sensor_xy @ e2)
+        min1, max1 = _grow(min1, max1, prior.length * 0.8, s1)
+        min2, max2 = _grow(min2, max2, prior.width * 0.8, s2)
+        ext1, ext2 = max1 - min1, max2 - min2
+    elif options.complete_partial and label == "Truck":
+        s2 = float(sensor_xy @ e2)
+        min2, max2 = _grow(min2, max2, CLASS_PRIORS["Truck"].width, s2, pts[:, :2] @ e2, rel, height)
+        ext2 = max2 - min2
+    centre_xy = e1 * (min1 + max1) / 2 + e2 * (min2 + max2) / 2
+    centre = np.array([centre_xy[0], centre_xy[1], ground_z + height / 2])
+    yaw = float(np.arctan2(np.sin(theta), np.cos(theta)))
+    n = len(pts)
+    # num_points in the score so that well-seen objects rank first in the AP curve
+    return Box3D(centre, np.array([ext1, ext2, height]), yaw, label,
+                 float(n / (n + options.score_points)),
+                 extra={"num_points": n, "visible_lw": visible})
+
+
+def _static_vehicle(box: Box3D) -> bool:
+    """A cluster of map points reported as a parked vehicle: car or van, with visible
+    extents no larger than the class allows (street furniture is rarely that shape)."""
+    if box.label not in ("Car", "Van"):
+        return False
+    l, w = box.extra["visible_lw"]
+    return l <= _MAX_VISIBLE[box.label][0] and w <= _MAX_VISIBLE[box.label][1] and l >= 1.5
+
+
+def _inside(box: Box3D, pts_xy: np.ndarray, margin: float) -> np.ndarray:
+    c, s = np.cos(box.yaw), np.sin(box.yaw)
+    d = pts_xy - box.center_xyz[:2]
+    u = d[:, 0] * c + d[:, 1] * s
+    v = -d[:, 0] * s + d[:, 1] * c
+    return (np.abs(u) <= box.size_lwh[0] / 2 + margin) & (np.abs(v) <= box.size_lwh[1] / 2 + margin)
+
+
+def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
+                   options: BackgroundOptions) -> list[Box3D]:
+    """Cluster points, fit a box per cluster, and merge fragments into the box they lie in.
+
+    A sparse sensor seen from above splits a car's roof into ring fragments more than a
+    cluster cell apart; the completed box of the largest fragment contains the others, which
+    then join it and the box is refitted on the union."""
+    if len(pts) < options.min_points:
+        return []
+    labels = bev_clusters(pts[:, :2], options.cluster_cell, options.cluster_reach,
+                          use_kernels=options.use_kernels)
+    order = np.argsort(labels, kind="stable")
+    bounds = np.flatnonzero(np.diff(labels[order])) + 1
+    clusters = [idx for idx in np.split(order, bounds) if len(idx) >= 2]
+    clusters.sort(key=lambda idx: (-len(idx), int(idx[0])))
+    accepted: list[list] = []  # [point indices, box]
+    for idx in clusters:
+        cp = pts[idx]
+        ext = cp[:, :2].max(axis=0) - cp[:, :2].min(axis=0)
+        if np.hypot(*ext) > 20.0:  # a facade or a hedge; no object is that large
+            continue
+        merged = False
+        for acc in accepted:
+            if acc[1].label in ("Pedestrian", "Cyclist"):
+                continue
+            if _inside(acc[1], cp[:, :2], 0.3).mean() > 0.5:
+                union = np.concatenate([acc[0], idx])
+                box = _box_from_cluster(pts[union], float(np.median(ground[union])), sensor_xy,
+                                        options)
+                # a fragment joins only if the union is still one plausible vehicle; else it
+                # belongs to a neighbour that the first box's completion reached into
+                if box is None or not _plausible_union(acc[1], box):
+                    continue
+                acc[0] = union
+                acc[1] = box
+                merged = True
+                break
+        if merged or len(idx) < options.min_points:
+            continue
+        box = _box_from_cluster(cp, float(np.median(ground[idx])), sensor_xy, options)
+        if box is not None:
+            accepted.append([idx, box])
+    return [acc[1] for acc in accepted]
+
+
+_MAX_VISIBLE = {"Car": (5.3, 2.15), "Van": (6.0, 2.4), "Truck": (14.0, 2.8)}
+
+
+def _plausible_union(before: Box3D, after: Box3D) -> bool:
+    if after.label not in _MAX_VISIBLE or before.label not in _MAX_VISIBLE:
+        return False
+    l, w = after.extra["visible_lw"]
+    lmax, wmax = _MAX_VISIBLE[after.label]
+    if l > lmax or w > wmax:
+        return False
+    # the union must not turn the box by much (mod 180 deg): fragments lie along one body
+    d = abs(np.angle(np.exp(2j * (after.yaw - before.yaw)))) / 2
+    return d < np.radians(20.0)
+
+
+def _grow(lo: float, hi: float, target: float, sensor: float, proj: np.ndarray | None = None,
+          rel: np.ndarray | None = None, height: float = 0.0) -> tuple[float, float]:
+    """Grow an interval to ``target``, keeping one edge fixed: the edge that is a real side
+    of the object (its points reach down towards the ground: a vertical face, not the end
+    of a roof or of an occluded view), or, when that does not decide, the edge nearer the
+    sensor (the visible faces are the near ones)."""
+    if hi - lo >= target:
+        return lo, hi
+    keep_lo = abs(sensor - lo) <= abs(sensor - hi)
+    if proj is not None and rel is not None and height > 0:
+        near_lo = proj <= lo + 0.3
+        near_hi = proj >= hi - 0.3
+        real_lo = bool(near_lo.any() and rel[near_lo].min() < 0.45 * height)
+        real_hi = bool(near_hi.any() and rel[near_hi].min() < 0.45 * height)
+        if real_lo != real_hi:
+            keep_lo = real_lo
+    return (lo, lo + target) if keep_lo else (hi - target, hi)
+
+
+# ----------------------------------------------------------------------------- the detector
+
+def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: BackgroundModel,
+                      options: BackgroundOptions = BackgroundOptions(), *, stamp_ns: int = 0,
+                      frame_id: str = "lidar") -> Detections:
+    """Detect objects in one scan (sensor frame points) against the static scene ``model``."""
+    pts = np.asarray(points_xyz, dtype=np.float64).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    rng = np.linalg.norm(pts[:, :2], axis=1)
+    pts = pts[(rng >= options.min_range) & (rng <= options.max_range)]
+    T_map_sensor = np.asarray(T_map_sensor, dtype=np.float64)
+    out_frame = frame_id if options.output_frame == "sensor" else "map"
+    dets = Detections(int(stamp_ns), out_frame, [])
+    if len(pts) == 0:
+        return dets
+    pm = transform_points(T_map_sensor, pts)
+    ground = model.ground.height_at(pm[:, :2])
+    rel = pm[:, 2] - ground
+    keep = (rel > options.ground_clearance) & (rel < options.max_height)
+    pm, ground = pm[keep], ground[keep]
+    bg = model.is_background(pm, options)
+    sensor_xy = T_map_sensor[:2, 3]
+    boxes: list[Box3D] = []
+    groups = [(~bg, 1.0, False)]
+    if options.static_objects and model.has_map:
+        groups.append((bg, options.static_score_scale, True))
+    for mask, scale, static in groups:
+        for box in _cluster_boxes(pm[mask], ground[mask], sensor_xy, options):
+            if static and not _static_vehicle(box):
+                continue  # static poles, bushes, kiosks: only clear car/van shapes are trusted
+            boxes.append(replace(box, score=box.score * scale, frame_id="map",
+                                 extra={**box.extra, "static": static}))
+    if options.output_frame == "sensor":
+        T_sensor_map = invert_T(T_map_sensor)
+        boxes = [b.transformed(T_sensor_map, frame_id) for b in boxes]
+    dets.boxes = boxes
+    return dets

@@ -1,0 +1,238 @@
+"""DAIR-V2X cooperative (vehicle + infrastructure) metrics, and the mission's hidden-object recall.
+
+Semantics (restated from DAIR-V2X ``v2x/eval.py``, see
+``shared/anchors/kitti_eval/DETECTOR_NOTES.md`` §4), different from KITTI on purpose:
+
+* everything in the **vehicle frame** (z-up boxes ``Box3D``), GT and predictions both kept
+  only when their centre lies in the range box (default x 0..100, y -39.68..39.68,
+  z -3..1 m; ``range_xyz=None`` keeps all);
+* classes collapse to super-classes (car / van / truck / bus -> Car; cyclist, tricyclist,
+  motorcyclist, barrowlist -> Cyclist; pedestrian, person_sitting -> Pedestrian);
+* per frame, class and IoU threshold: predictions by descending score; each GT in order takes
+  the unused prediction with the largest IoU ``>=`` threshold (TP); every other prediction is
+  a FP. No difficulty levels, no DontCare;
+* AP: all frames pooled, sorted by score, cumulative precision / recall, precision made
+  monotone, area under the step curve over every recall change (VOC "all points"), x100;
+* AP by distance band (BEV distance of the box centre from the vehicle origin): GT and
+  predictions of the band only;
+* transmission cost AB: bytes the roadside sends per frame, counted as DAIR-V2X does
+  (8 bytes per number; a box counts 7 numbers x y z l w h yaw, plus score and label):
+  ``72 bytes x boxes``, averaged over frames.
+
+Mission figure: **hidden-object recall** — the fraction of GT objects the vehicle's own sensor
+could not see (``occlusion == 3`` in the vehicle-frame GT) that a prediction set matches
+(BEV IoU >= ``hidden_iou``, greedy as above), reported for vehicle-only and fused sets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .boxes import Box3D, boxes_to_array
+
+__all__ = [
+    "SUPERCLASSES",
+    "CoopEvalOptions",
+    "CoopEvalResult",
+    "superclass",
+    "evaluate_coop",
+    "average_precision_voc",
+    "hidden_recall",
+    "transmission_bytes",
+    "BYTES_PER_BOX",
+]
+
+SUPERCLASSES = {
+    "car": "Car", "van": "Car", "truck": "Car", "bus": "Car",
+    "cyclist": "Cyclist", "tricyclist": "Cyclist", "motorcyclist": "Cyclist", "barrowlist": "Cyclist",
+    "pedestrian": "Pedestrian", "person_sitting": "Pedestrian",
+}
+DEFAULT_IOUS = {"Car": (0.3, 0.5, 0.7), "Pedestrian": (0.25, 0.5), "Cyclist": (0.25, 0.5)}
+# DAIR-V2X Channel rule: 8 bytes per number; 8 corners (24 numbers) count as 7; + score + label
+BYTES_PER_BOX = 8 * (7 + 1 + 1)
+
+
+def superclass(name: str) -> str | None:
+    return SUPERCLASSES.get(str(name).lower())
+
+
+@dataclass(frozen=True)
+class CoopEvalOptions:
+    classes: tuple[str, ...] = ("Car",)
+    iou_thresholds: tuple[tuple[str, tuple[float, ...]], ...] = tuple(DEFAULT_IOUS.items())
+    range_xyz: tuple[tuple[float, float], ...] | None = ((0.0, 100.0), (-39.68, 39.68), (-3.0, 1.0))
+    distance_bands: tuple[tuple[float, float], ...] = ((0.0, 30.0), (30.0, 50.0), (50.0, 100.0))
+    band_iou: float = 0.5
+    hidden_iou: float = 0.5
+    hidden_min_score: float = 0.0
+
+    def ious(self, cls: str) -> tuple[float, ...]:
+        return dict(self.iou_thresholds).get(cls, (0.5,))
+
+
+@dataclass
+class CoopEvalResult:
+    """``ap[cls]["3d"|"bev"][iou]`` and ``ap_by_distance[cls][band]["3d"|"bev"]`` in percent."""
+
+    ap: dict
+    ap_by_distance: dict
+    num_gt: dict
+    num_pred: dict
+    hidden: dict                       # cls -> {"hidden_gt", "found", "recall"}
+    curves: dict                       # cls -> kind -> iou -> {"precision", "recall"}
+    frames: int
+    transmission_bytes: float | None = None
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"metric": "dair-v2x", "frames": self.frames, "ap": self.ap,
+                "ap_by_distance": self.ap_by_distance, "num_gt": self.num_gt,
+                "num_pred": self.num_pred, "hidden_recall": self.hidden,
+                "transmission_bytes_per_frame": self.transmission_bytes, **self.extra}
+
+
+def transmission_bytes(boxes_per_frame: list[int] | np.ndarray) -> float:
+    """Average bytes per frame the roadside sends (DAIR-V2X counting), 0 for no frames."""
+    n = np.asarray(boxes_per_frame, dtype=float)
+    return float(BYTES_PER_BOX * n.mean()) if len(n) else 0.0
+
+
+def average_precision_voc(scores: np.ndarray, is_tp: np.ndarray, num_gt: int) -> tuple[float, np.ndarray, np.ndarray]:
+    """VOC all-points AP (x100) of pooled detections; returns (ap, precision, recall)."""
+    scores = np.asarray(scores, dtype=float)
+    is_tp = np.asarray(is_tp, dtype=bool)
+    if num_gt == 0 or len(scores) == 0:
+        return 0.0, np.zeros(0), np.zeros(0)
+    order = np.argsort(-scores, kind="stable")
+    tp = np.cumsum(is_tp[order])
+    fp = np.cumsum(~is_tp[order])
+    rec = tp / num_gt
+    prec = tp / np.maximum(tp + fp, 1e-12)
+    mrec = np.concatenate([[0.0], rec, [1.0]])
+    mpre = np.concatenate([[0.0], prec, [0.0]])
+    mpre = np.maximum.accumulate(mpre[::-1])[::-1]
+    idx = np.nonzero(mrec[1:] != mrec[:-1])[0]
+    ap = float(np.sum((mrec[idx + 1] - mrec[idx]) * mpre[idx + 1]) * 100)
+    return ap, prec, rec
+
+
+def _in_range(arr: np.ndarray, rng) -> np.ndarray:
+    if rng is None or len(arr) == 0:
+        return np.ones(len(arr), dtype=bool)
+    m = np.ones(len(arr), dtype=bool)
+    for k, (lo, hi) in enumerate(rng):
+        m &= (arr[:, k] >= lo) & (arr[:, k] <= hi)
+    return m
+
+
+def _match(iou: np.ndarray, pred_scores: np.ndarray, thr: float) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy over GT order: returns (pred is TP (P,), gt matched (G,))."""
+    n_gt, n_pred = iou.shape
+    used = np.zeros(n_pred, dtype=bool)
+    gt_hit = np.zeros(n_gt, dtype=bool)
+    if n_pred == 0 or n_gt == 0:
+        return used, gt_hit
+    order = np.argsort(-pred_scores, kind="stable")
+    iou_sorted = iou[:, order]
+    for g in range(n_gt):
+        row = np.where(used[order], -1.0, iou_sorted[g])
+        k = int(np.argmax(row))          # the first of equal IoUs is the higher score
+        if row[k] >= thr:
+            used[order[k]] = True
+            gt_hit[g] = True
+    return used, gt_hit
+
+
+def _frame_arrays(boxes: list[Box3D], cls: str, rng) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    idx = [i for i, b in enumerate(boxes) if superclass(b.label) == cls]
+    arr = boxes_to_array([boxes[i] for i in idx])
+    keep = _in_range(arr, rng)
+    return arr[keep], np.array([boxes[i].score for i in idx], dtype=float)[keep], [i for i, k in zip(idx, keep) if k]
+
+
+def evaluate_coop(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]],
+                  options: CoopEvalOptions = CoopEvalOptions(), *,
+                  roadside_boxes_per_frame: list[int] | None = None) -> CoopEvalResult:
+    """DAIR-V2X AP (3D and BEV at each IoU threshold, and by distance band) and the
+    hidden-object recall of vehicle-frame predictions against vehicle-frame GT."""
+    from .iou import bev_iou, iou_3d
+
+    if len(gt_frames) != len(pred_frames):
+        raise ValueError(f"{len(gt_frames)} GT frames but {len(pred_frames)} prediction frames")
+    ap: dict = {}
+    ap_band: dict = {}
+    num_gt: dict = {}
+    num_pred: dict = {}
+    hidden: dict = {}
+    curves: dict = {}
+    for cls in options.classes:
+        ious = options.ious(cls)
+        pooled = {(k, t): ([], []) for k in ("3d", "bev") for t in ious}
+        bands = options.distance_bands
+        pooled_band = {(k, b): ([], [], [0]) for k in ("3d", "bev") for b in range(len(bands))}
+        n_gt_total = 0
+        n_pred_total = 0
+        hid_total = 0
+        hid_found = 0
+        for gt_boxes, pred_boxes in zip(gt_frames, pred_frames):
+            g, _, g_idx = _frame_arrays(gt_boxes, cls, options.range_xyz)
+            p, s, _ = _frame_arrays(pred_boxes, cls, options.range_xyz)
+            n_gt_total += len(g)
+            n_pred_total += len(p)
+            mats = {"3d": iou_3d(g, p) if len(g) and len(p) else np.zeros((len(g), len(p))),
+                    "bev": bev_iou(g, p) if len(g) and len(p) else np.zeros((len(g), len(p)))}
+            for (kind, t), (sc, tp) in pooled.items():
+                used, _ = _match(mats[kind], s, t)
+                sc.append(s)
+                tp.append(used)
+            g_dist = np.hypot(g[:, 0], g[:, 1]) if len(g) else np.zeros(0)
+            p_dist = np.hypot(p[:, 0], p[:, 1]) if len(p) else np.zeros(0)
+            for (kind, b), (sc, tp, cnt) in pooled_band.items():
+                lo, hi = bands[b]
+                gm = (g_dist >= lo) & (g_dist < hi)
+                pm = (p_dist >= lo) & (p_dist < hi)
+                used, _ = _match(mats[kind][np.ix_(gm, pm)], s[pm], options.band_iou)
+                sc.append(s[pm])
+                tp.append(used)
+                cnt[0] += int(gm.sum())
+            # hidden objects: GT the vehicle could not see
+            occl = np.array([gt_boxes[i].occlusion for i in g_idx], dtype=int)
+            hm = occl == 3
+            if hm.any():
+                pm = s >= options.hidden_min_score
+                _, hit = _match(mats["bev"][np.ix_(hm, pm)], s[pm], options.hidden_iou)
+                hid_total += int(hm.sum())
+                hid_found += int(hit.sum())
+        ap[cls] = {"3d": {}, "bev": {}}
+        curves[cls] = {"3d": {}, "bev": {}}
+        for (kind, t), (sc, tp) in pooled.items():
+            a, prec, rec = average_precision_voc(np.concatenate(sc) if sc else np.zeros(0),
+                                                 np.concatenate(tp) if tp else np.zeros(0, bool),
+                                                 n_gt_total)
+            ap[cls][kind][str(t)] = a
+            curves[cls][kind][str(t)] = {"precision": prec, "recall": rec}
+        ap_band[cls] = {}
+        for (kind, b), (sc, tp, cnt) in pooled_band.items():
+            name = f"{bands[b][0]:g}-{bands[b][1]:g}m"
+            a, _, _ = average_precision_voc(np.concatenate(sc), np.concatenate(tp), cnt[0])
+            ap_band[cls].setdefault(name, {"num_gt": cnt[0]})[kind] = a
+        num_gt[cls] = n_gt_total
+        num_pred[cls] = n_pred_total
+        hidden[cls] = {"hidden_gt": hid_total, "found": hid_found,
+                       "recall": (hid_found / hid_total) if hid_total else None,
+                       "iou_bev": options.hidden_iou}
+    ab = transmission_bytes(roadside_boxes_per_frame) if roadside_boxes_per_frame is not None else None
+    return CoopEvalResult(ap=ap, ap_by_distance=ap_band, num_gt=num_gt, num_pred=num_pred,
+                          hidden=hidden, curves=curves, frames=len(gt_frames),
+                          transmission_bytes=ab)
+
+
+def hidden_recall(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]], *,
+                  cls: str = "Car", iou: float = 0.5, min_score: float = 0.0,
+                  range_xyz=None) -> dict:
+    """Recall of the GT objects with ``occlusion == 3`` (hidden from the vehicle)."""
+    opts = CoopEvalOptions(classes=(cls,), range_xyz=range_xyz, hidden_iou=iou,
+                           hidden_min_score=min_score)
+    return evaluate_coop(gt_frames, pred_frames, opts).hidden[cls]

@@ -1,0 +1,699 @@
+"""ROS bags in and out: ROS 1 ``.bag``, ROS 2 sqlite3 (``.db3``) and ``.mcap``, through rosbags.
+
+Writing (the simulator and the tests use this)::
+
+    from v2imap.io.bags import open_bag_writer
+
+    with open_bag_writer("out/run1", format="ros2") as bag:      # or "ros1" (a .bag file), "mcap"
+        bag.write_scan("/lidar/points", scan)                   # PointCloud2: x y z intensity ring time
+        bag.write_image("/camera/image_raw", rgb, stamp_ns, "camera", "rgb8")
+        bag.write_compressed_image("/camera/image/compressed", rgb, stamp_ns, "camera", "png")
+        bag.write_camera_info("/camera/camera_info", camera_model, stamp_ns)
+        msg = bag.new("geometry_msgs/msg/PoseStamped", header=bag.header(stamp_ns, "map"), pose=...)
+        bag.write_message("/gt/pose", "geometry_msgs/msg/PoseStamped", msg, stamp_ns)
+
+``format`` defaults from the path (``.bag`` → ros1, ``.mcap`` → mcap, otherwise ros2 sqlite3).
+A ROS 2 bag is a folder (``metadata.yaml`` + one storage file); a ROS 1 bag is one file. The bag
+is written under a temporary name and renamed into place when the ``with`` block ends without
+an error (atomic; an existing path raises OutputExistsError unless ``overwrite=True``). Message
+types outside the default type stores are registered with ``bag.register_types({"pkg/msg/T":
+"<.msg text>"})``; v2imap's own extra types (``velodyne_msgs``) are always available. The
+typestore in use is ``bag.typestore`` (ROS1_NOETIC for ros1, ROS2_HUMBLE otherwise).
+
+Reading::
+
+    from v2imap.io.bags import open_bag, read_scans
+
+    with open_bag("run1") as bag:              # .bag file, folder of split .bag files, ROS 2 folder,
+        bag.topics                             # or a bare .db3/.mcap file
+        for m in bag.messages(["/lidar/points"], start_ns=..., end_ns=...):
+            m.topic, m.msgtype, m.bag_stamp_ns, m.msg          # deserialised
+    for scan in read_scans("run1", "/lidar/points"):            # Scans (PointCloud2 or VelodyneScan)
+        ...
+
+Message types are registered from the bag's own definitions (ROS 1 connection headers, ROS 2
+type descriptions / MCAP schemas); bags that carry none (older rosbag2) fall back to the default
+store plus v2imap's extra types. A truncated or corrupt bag is read up to the fault (rosbags' own
+reader where the index survives, v2imap's sequential salvage reader otherwise); the fault is then
+raised as :class:`BagReadError`, a BagError whose ``decoded`` says how many messages came before
+it — callers keep those.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import BagError, FormatError, InputError, OutputExistsError, UsageError
+from ..scan import Scan
+
+__all__ = [
+    "BagWriter", "open_bag_writer", "Bag", "open_bag", "BagMessage", "TopicInfo",
+    "BagReadError", "read_scans", "read_images", "read_camera_infos", "read_messages",
+    "EXTRA_TYPES_ROS1", "EXTRA_TYPES_ROS2", "make_typestore", "POINTCLOUD2", "VELODYNE_SCAN",
+    "IMAGE", "COMPRESSED_IMAGE", "CAMERA_INFO", "SCAN_TYPES", "IMAGE_TYPES", "BAG_FORMATS",
+]
+
+POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
+VELODYNE_SCAN = "velodyne_msgs/msg/VelodyneScan"
+IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+SCAN_TYPES = (POINTCLOUD2, VELODYNE_SCAN)
+IMAGE_TYPES = (IMAGE, COMPRESSED_IMAGE)
+BAG_FORMATS = ("ros1", "ros2", "mcap")
+
+# Types that field recordings use but rosbags' stores lack (many bags record only packets).
+EXTRA_TYPES_ROS2 = {
+    "velodyne_msgs/msg/VelodynePacket": "builtin_interfaces/Time stamp\nuint8[1206] data\n",
+    "velodyne_msgs/msg/VelodyneScan": "std_msgs/Header header\nVelodynePacket[] packets\n",
+}
+EXTRA_TYPES_ROS1 = {
+    "velodyne_msgs/msg/VelodynePacket": "time stamp\nuint8[1206] data\n",
+    "velodyne_msgs/msg/VelodyneScan": "Header header\nVelodynePacket[] packets\n",
+}
+
+
+def make_typestore(ros1: bool, extra: dict[str, str] | None = None) -> Any:
+    """rosbags' ROS1_NOETIC or ROS2_HUMBLE store plus v2imap's extra types (and ``extra``)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    defs = dict(EXTRA_TYPES_ROS1 if ros1 else EXTRA_TYPES_ROS2)
+    defs.update(extra or {})
+    types: dict = {}
+    for name, text in defs.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    return store
+
+
+# ============================================================================================
+# writer
+# ============================================================================================
+
+_IMAGE_LAYOUT = {  # encoding -> (channels, dtype)
+    "rgb8": (3, np.uint8), "bgr8": (3, np.uint8), "rgba8": (4, np.uint8), "bgra8": (4, np.uint8),
+    "mono8": (1, np.uint8), "mono16": (1, np.uint16), "8UC1": (1, np.uint8),
+    "8UC3": (3, np.uint8), "16UC1": (1, np.uint16), "32FC1": (1, np.float32),
+    "bayer_rggb8": (1, np.uint8), "bayer_bggr8": (1, np.uint8), "bayer_gbrg8": (1, np.uint8),
+    "bayer_grbg8": (1, np.uint8), "bayer_rggb16": (1, np.uint16), "bayer_bggr16": (1, np.uint16),
+    "bayer_gbrg16": (1, np.uint16), "bayer_grbg16": (1, np.uint16), "rgb16": (3, np.uint16),
+    "bgr16": (3, np.uint16),
+}
+
+
+class BagWriter:
+    """A bag being written; use :func:`open_bag_writer`."""
+
+    def __init__(self, path: str | os.PathLike, format: str | None = None, *,
+                 overwrite: bool = False, extra_types: dict[str, str] | None = None) -> None:
+        self.path = Path(path)
+        if format is None:
+            suffix = self.path.suffix.lower()
+            format = "ros1" if suffix == ".bag" else "mcap" if suffix == ".mcap" else "ros2"
+        if format not in BAG_FORMATS:
+            raise UsageError(f"unknown bag format {format!r}: use ros1, ros2 or mcap")
+        self.format = format
+        self.overwrite = overwrite
+        self.typestore = make_typestore(format == "ros1", extra_types)
+        self._ros1 = format == "ros1"
+        self._writer: Any = None
+        self._tmpdir: Path | None = None
+        self._connections: dict[str, Any] = {}
+        self._seq: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+
+    # -- life cycle ------------------------------------------------------------------------
+    def open(self) -> BagWriter:
+        if self.path.exists() and not self.overwrite:
+            raise OutputExistsError(f"bag {self.path} already exists: remove it or choose "
+                                    f"another path")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmpdir = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
+        target = self._tmpdir / self.path.name
+        if self._ros1:
+            from rosbags.rosbag1 import Writer as Writer1
+
+            self._writer = Writer1(target)
+        else:
+            from rosbags.rosbag2 import StoragePlugin
+            from rosbags.rosbag2 import Writer as Writer2
+
+            plugin = StoragePlugin.MCAP if self.format == "mcap" else StoragePlugin.SQLITE3
+            self._writer = Writer2(target, version=9, storage_plugin=plugin)
+        self._writer.open()
+        return self
+
+    def close(self, ok: bool = True) -> None:
+        if self._writer is None:
+            return
+        try:
+            self._writer.close()
+            if ok:
+                if self.path.exists():
+                    if self.path.is_dir():
+                        shutil.rmtree(self.path)
+                    else:
+                        self.path.unlink()
+                os.replace(self._tmpdir / self.path.name, self.path)
+        finally:
+            self._writer = None
+            if self._tmpdir is not None:
+                shutil.rmtree(self._tmpdir, ignore_errors=True)
+
+    def __enter__(self) -> BagWriter:
+        return self.open()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(ok=exc_type is None)
+
+    # -- types and messages ----------------------------------------------------------------
+    def register_types(self, definitions: dict[str, str]) -> None:
+        """Register ``{"pkg/msg/Type": ".msg text"}`` so messages of those types can be written."""
+        from rosbags.typesys import get_types_from_msg
+
+        types: dict = {}
+        for name, text in definitions.items():
+            types.update(get_types_from_msg(text, name))
+        self.typestore.register(types)
+
+    def new(self, msgtype: str, **fields: Any) -> Any:
+        """A message object of this bag's typestore."""
+        try:
+            cls = self.typestore.types[msgtype]
+        except KeyError:
+            raise UsageError(f"message type {msgtype} is unknown: register it with "
+                             f"register_types()") from None
+        return cls(**fields)
+
+    def header(self, stamp_ns: int, frame_id: str, topic: str | None = None) -> Any:
+        from .pointcloud2 import make_header
+
+        seq = self._seq.get(topic, 0) if topic else 0
+        return make_header(self.typestore, stamp_ns, frame_id, seq)
+
+    def _connection(self, topic: str, msgtype: str) -> Any:
+        conn = self._connections.get(topic)
+        if conn is None:
+            if self._writer is None:
+                raise UsageError("the bag writer is not open: use it in a with block")
+            conn = self._writer.add_connection(topic, msgtype, typestore=self.typestore)
+            self._connections[topic] = conn
+        elif conn.msgtype != msgtype:
+            raise UsageError(f"topic {topic} already carries {conn.msgtype}, not {msgtype}")
+        return conn
+
+    def write_message(self, topic: str, msgtype: str, msg: Any, stamp_ns: int) -> None:
+        """Serialise and write one message with bag (receive) time ``stamp_ns``."""
+        conn = self._connection(topic, msgtype)
+        if self._ros1:
+            raw = self.typestore.serialize_ros1(msg, msgtype)
+        else:
+            raw = self.typestore.serialize_cdr(msg, msgtype)
+        self._writer.write(conn, int(stamp_ns), raw)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+        self._seq[topic] = self._seq.get(topic, 0) + 1
+
+    def write_raw(self, topic: str, msgtype: str, raw: bytes, stamp_ns: int) -> None:
+        """Write already serialised bytes (CDR for ROS 2, ROS 1 serialisation for ros1)."""
+        conn = self._connection(topic, msgtype)
+        self._writer.write(conn, int(stamp_ns), raw)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def write_scan(self, topic: str, scan: Scan, stamp_ns: int | None = None, *,
+                   frame_id: str | None = None, bag_stamp_ns: int | None = None,
+                   time_field: str = "time") -> None:
+        """A Scan as PointCloud2 (x y z intensity float32, ring uint16, time, other fields)."""
+        from .pointcloud2 import scan_to_pointcloud2
+
+        stamp = scan.stamp_ns if stamp_ns is None else int(stamp_ns)
+        msg = scan_to_pointcloud2(scan, self.typestore, stamp_ns=stamp, frame_id=frame_id,
+                                  time_field=time_field, seq=self._seq.get(topic, 0))
+        self.write_message(topic, POINTCLOUD2, msg, stamp if bag_stamp_ns is None
+                           else bag_stamp_ns)
+
+    def write_image(self, topic: str, image: np.ndarray, stamp_ns: int, frame_id: str,
+                    encoding: str = "rgb8", *, bag_stamp_ns: int | None = None) -> None:
+        """An array as sensor_msgs/Image (rgb8 bgr8 rgba8 bgra8 mono8 mono16 16UC1 32FC1
+        bayer_* ...): (H,W,C) or (H,W) of the encoding's dtype."""
+        if encoding not in _IMAGE_LAYOUT:
+            raise UsageError(f"image encoding {encoding!r} is not supported: use one of "
+                             f"{', '.join(_IMAGE_LAYOUT)}")
+        channels, dtype = _IMAGE_LAYOUT[encoding]
+        img = np.asarray(image)
+        if img.ndim == 2:
+            img = img[:, :, None]
+        if img.ndim != 3 or img.shape[2] != channels:
+            raise UsageError(f"{encoding} needs an (H, W{', ' + str(channels) if channels > 1 else ''})"
+                             f" array, got shape {np.asarray(image).shape}")
+        img = np.ascontiguousarray(img.astype(dtype, copy=False)).astype(
+            np.dtype(dtype).newbyteorder("<"))
+        h, w = img.shape[:2]
+        msg = self.new(IMAGE, header=self.header(stamp_ns, frame_id, topic), height=h, width=w,
+                       encoding=encoding, is_bigendian=0,
+                       step=w * channels * np.dtype(dtype).itemsize,
+                       data=img.view(np.uint8).reshape(-1))
+        self.write_message(topic, IMAGE, msg, stamp_ns if bag_stamp_ns is None else bag_stamp_ns)
+
+    def write_compressed_image(self, topic: str, image: np.ndarray | bytes, stamp_ns: int,
+                               frame_id: str, format: str = "png", *,
+                               bag_stamp_ns: int | None = None) -> None:
+        """sensor_msgs/CompressedImage from encoded bytes or an RGB/mono array (png or jpeg)."""
+        if isinstance(image, (bytes, bytearray)):
+            data = bytes(image)
+        else:
+            from .images import encode_image
+
+            data = encode_image(np.asarray(image), format)
+        msg = self.new(COMPRESSED_IMAGE, header=self.header(stamp_ns, frame_id, topic),
+                       format=format, data=np.frombuffer(data, dtype=np.uint8))
+        self.write_message(topic, COMPRESSED_IMAGE, msg,
+                           stamp_ns if bag_stamp_ns is None else bag_stamp_ns)
+
+    def write_camera_info(self, topic: str, camera_model: Any, stamp_ns: int, *,
+                          frame_id: str | None = None, bag_stamp_ns: int | None = None) -> None:
+        """sensor_msgs/CameraInfo from a CameraModel (R = I, P = [K | 0])."""
+        cm = camera_model
+        K = np.asarray(cm.K, dtype=np.float64).reshape(3, 3)
+        P = np.zeros((3, 4))
+        P[:, :3] = K
+        ROI = self.typestore.types["sensor_msgs/msg/RegionOfInterest"]
+        roi = ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        arrays = {"d": np.asarray(cm.dist, dtype=np.float64).reshape(-1),
+                  "k": K.reshape(-1), "r": np.eye(3).reshape(-1), "p": P.reshape(-1)}
+        if self._ros1:
+            arrays = {k.upper(): v for k, v in arrays.items()}
+        msg = self.new(CAMERA_INFO,
+                       header=self.header(stamp_ns, frame_id or cm.frame_id, topic),
+                       height=int(cm.height), width=int(cm.width), distortion_model=cm.model,
+                       binning_x=0, binning_y=0, roi=roi, **arrays)
+        self.write_message(topic, CAMERA_INFO, msg,
+                           stamp_ns if bag_stamp_ns is None else bag_stamp_ns)
+
+
+def open_bag_writer(path: str | os.PathLike, format: str | None = None, *,
+                    overwrite: bool = False,
+                    extra_types: dict[str, str] | None = None) -> BagWriter:
+    """A :class:`BagWriter` to use as a context manager (see the module docstring)."""
+    return BagWriter(path, format, overwrite=overwrite, extra_types=extra_types)
+
+
+# ============================================================================================
+# reader
+# ============================================================================================
+
+class BagReadError(BagError):
+    """A fault met while reading a bag; ``decoded`` messages came before it."""
+
+    def __init__(self, message: str, *, path: str = "", detail: str = "", decoded: int = 0):
+        super().__init__(message)
+        self.path = path
+        self.detail = detail
+        self.decoded = decoded
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    topic: str
+    msgtype: str
+    count: int
+
+
+@dataclass
+class BagMessage:
+    topic: str
+    msgtype: str
+    bag_stamp_ns: int
+    msg: Any
+    raw_size: int = 0
+
+
+def _bag_paths(path: Path) -> list[Path]:
+    """The paths rosbags' AnyReader takes for what the user named."""
+    if not path.exists():
+        raise InputError(f"{path}: no such bag; check the path")
+    if path.is_dir():
+        if (path / "metadata.yaml").exists():
+            return [path]
+        bags = sorted(path.glob("*.bag"))
+        if bags:
+            return bags  # a split ROS 1 recording: every part, in name order
+        stores = sorted(path.glob("*.db3")) + sorted(path.glob("*.mcap"))
+        if len(stores) == 1:
+            return stores
+        raise BagError(f"{path}: a folder with no metadata.yaml and no .bag files is not a bag; "
+                       f"name a .bag file, a ROS 2 bag folder or a .db3/.mcap file")
+    return [path]
+
+
+def _kind_of(path: Path) -> str:
+    """ros1, mcap, sqlite or unknown, by the file's magic bytes."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(16)
+    except OSError:
+        return "unknown"
+    if head.startswith(b"#ROSBAG V2.0"):
+        return "ros1"
+    if head.startswith(b"\x89MCAP0\r\n"):
+        return "mcap"
+    if head.startswith(b"SQLite format 3\x00"):
+        return "sqlite"
+    return "unknown"
+
+
+def _storage_files(paths: list[Path]) -> list[Path]:
+    files: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            files += sorted(x for x in p.iterdir() if x.suffix in (".db3", ".mcap"))
+        else:
+            files.append(p)
+    return files
+
+
+class Bag:
+    """An open bag (ROS 1 file(s), ROS 2 folder or storage file); use :func:`open_bag`."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        self.paths = _bag_paths(self.path)
+        self._reader: Any = None
+        self._salvage: Any = None
+        self._stack = contextlib.ExitStack()
+        self.typestore: Any = None
+        self.is_ros1 = False
+        self.open_fault: str | None = None  # why rosbags' own reader could not open it
+
+    # -- opening ---------------------------------------------------------------------------
+    def open(self) -> Bag:
+        files = _storage_files(self.paths)
+        kinds = {_kind_of(f) for f in files}
+        if not files or kinds == {"unknown"} or "unknown" in kinds:
+            bad = next((f for f in files if _kind_of(f) == "unknown"), self.path)
+            raise BagError(f"{bad}: not a ROS bag (no ROS 1, MCAP or sqlite3 signature); v2imap "
+                           f"reads ROS 1 .bag files and ROS 2 .db3/.mcap bags")
+        self.is_ros1 = kinds == {"ros1"}
+        try:
+            self._open_anyreader()
+        except BagError:
+            raise
+        except Exception as exc:  # rosbags' errors, sqlite3 errors, struct errors
+            self.open_fault = _describe(exc)
+            from ._bag_salvage import SalvageReader
+
+            try:
+                self._salvage = SalvageReader(files, make_typestore(self.is_ros1))
+            except Exception as exc2:
+                detail = _describe(exc2)
+                raise BagReadError(f"{self.path}: the bag is truncated or corrupt "
+                                   f"({self.open_fault}; {detail})", path=str(self.path),
+                                   detail=detail, decoded=0) from None
+        return self
+
+    def _open_anyreader(self) -> None:
+        from rosbags.highlevel import AnyReader
+
+        paths = self.paths
+        tmp = None
+        if len(paths) == 1 and paths[0].is_file() and paths[0].suffix != ".bag":
+            # a bare ROS 2 storage file: give rosbags a folder with a metadata.yaml for it
+            tmp = Path(tempfile.mkdtemp(prefix="v2imap-bag-"))
+            self._stack.callback(shutil.rmtree, tmp, True)
+            _write_metadata_for(paths[0], tmp)
+            paths = [tmp]
+        reader = AnyReader(paths, default_typestore=make_typestore(self.is_ros1))
+        reader.open()
+        self._stack.callback(reader.close)
+        self._reader = reader
+        self.typestore = reader.typestore
+        if self.is_ros1 or not any(c.msgdef.data for c in reader.connections):
+            return
+        # a bag with its own definitions: add v2imap's extras that it may lack (same names win)
+        from rosbags.typesys import get_types_from_msg
+
+        missing: dict = {}
+        for name, text in EXTRA_TYPES_ROS2.items():
+            if name not in reader.typestore.types:
+                missing.update(get_types_from_msg(text, name))
+        if missing:
+            with contextlib.suppress(Exception):
+                reader.typestore.register(missing)
+
+    def close(self) -> None:
+        self._stack.close()
+        self._reader = None
+        self._salvage = None
+
+    def __enter__(self) -> Bag:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- what is in it ---------------------------------------------------------------------
+    @property
+    def salvaged(self) -> bool:
+        """True when the bag's index was unreadable and messages come from a sequential scan."""
+        return self._salvage is not None
+
+    @property
+    def topics(self) -> dict[str, TopicInfo]:
+        if self._salvage is not None:
+            return self._salvage.topics()
+        out: dict[str, TopicInfo] = {}
+        for c in self._reader.connections:
+            prev = out.get(c.topic)
+            out[c.topic] = TopicInfo(c.topic, c.msgtype, (prev.count if prev else 0) + c.msgcount)
+        return dict(sorted(out.items()))
+
+    @property
+    def start_ns(self) -> int:
+        if self._salvage is not None:
+            return self._salvage.start_ns
+        return int(self._reader.start_time) if self.message_count else 0
+
+    @property
+    def end_ns(self) -> int:
+        if self._salvage is not None:
+            return self._salvage.end_ns
+        return int(self._reader.end_time) if self.message_count else 0
+
+    @property
+    def message_count(self) -> int:
+        if self._salvage is not None:
+            return sum(t.count for t in self._salvage.topics().values())
+        return int(self._reader.message_count)
+
+    def check_topics(self, topics: Iterable[str]) -> list[str]:
+        """The topics, or a BagError listing what the bag has."""
+        have = self.topics
+        wanted = list(topics)
+        unknown = [t for t in wanted if t not in have]
+        if unknown:
+            listing = ", ".join(f"{t} ({i.msgtype})" for t, i in have.items()) or "none"
+            raise BagError(f"{self.path}: no topic {', '.join(unknown)} in the bag; topics "
+                           f"present: {listing}")
+        return wanted
+
+    def messages(self, topics: Iterable[str] | None = None, *, start_ns: int | None = None,
+                 end_ns: int | None = None, raw: bool = False) -> Iterator[BagMessage]:
+        """Deserialised messages in bag-time order (``raw=True``: ``msg`` holds the bytes).
+
+        A fault while reading raises :class:`BagReadError` after the messages before it."""
+        wanted = set(self.check_topics(topics)) if topics is not None else None
+        decoded = 0
+        try:
+            if self._salvage is not None:
+                source = self._salvage.messages(wanted, start_ns, end_ns)
+                for topic, msgtype, stamp, data in source:
+                    msg = data if raw else self._salvage.deserialize(data, msgtype)
+                    decoded += 1
+                    yield BagMessage(topic, msgtype, stamp, msg, len(data))
+                detail = self._salvage.fault or self.open_fault or "its index is unreadable"
+                raise BagReadError(f"{self.path}: the bag is truncated or corrupt ({detail})",
+                                   path=str(self.path), detail=detail, decoded=decoded)
+                return
+            conns = [c for c in self._reader.connections if wanted is None or c.topic in wanted]
+            stop = None if end_ns is None else int(end_ns) + 1
+            seen: set[tuple[str, int, int]] = set()
+            try:
+                for conn, stamp, data in self._reader.messages(conns, start=start_ns, stop=stop):
+                    msg = data if raw else self._reader.deserialize(data, conn.msgtype)
+                    decoded += 1
+                    seen.add((conn.topic, int(stamp), len(data)))
+                    yield BagMessage(conn.topic, conn.msgtype, int(stamp), msg, len(data))
+            except Exception as exc:  # rosbags, sqlite3, deserialisation faults mid-stream
+                first = _describe(exc)
+            else:
+                return
+            # The index opened but the data broke off: read on sequentially from the start
+            # and hand on what the indexed read had not reached.
+            from ._bag_salvage import SalvageReader
+
+            try:
+                salvage = SalvageReader(_storage_files(self.paths), self.typestore)
+            except Exception:
+                salvage = None
+            if salvage is not None:
+                for topic, msgtype, stamp, data in salvage.messages(wanted, start_ns, end_ns):
+                    if (topic, stamp, len(data)) in seen:
+                        continue
+                    msg = data if raw else self._reader.deserialize(data, msgtype)
+                    decoded += 1
+                    yield BagMessage(topic, msgtype, stamp, msg, len(data))
+            detail = (salvage.fault if salvage is not None and salvage.fault else first)
+            raise BagReadError(f"{self.path}: the bag is truncated or corrupt ({detail})",
+                               path=str(self.path), detail=detail, decoded=decoded)
+        except BagReadError:
+            raise
+        except GeneratorExit:
+            raise
+        except Exception as exc:  # deserialisation faults of salvaged data
+            detail = _describe(exc)
+            raise BagReadError(f"{self.path}: the bag is truncated or corrupt ({detail})",
+                               path=str(self.path), detail=detail, decoded=decoded) from None
+
+    def deserialize(self, raw: bytes, msgtype: str) -> Any:
+        if self._salvage is not None:
+            return self._salvage.deserialize(raw, msgtype)
+        return self._reader.deserialize(raw, msgtype)
+
+
+def _describe(exc: BaseException) -> str:
+    text = " ".join(str(a) for a in exc.args) if exc.args else type(exc).__name__
+    text = text.replace("\n", " ").strip().rstrip(".")
+    return text[:200] or type(exc).__name__
+
+
+def _write_metadata_for(storage: Path, folder: Path) -> None:
+    """A minimal metadata.yaml beside a link to a bare .db3/.mcap file, for rosbags' reader."""
+    import yaml
+
+    link = folder / storage.name
+    try:
+        os.symlink(storage.resolve(), link)
+    except OSError:
+        shutil.copy2(storage, link)
+    topics, start, end, count = _probe_storage(storage)
+    meta = {"rosbag2_bagfile_information": {
+        "version": 5 if storage.suffix == ".db3" else 8,
+        "storage_identifier": "sqlite3" if storage.suffix == ".db3" else "mcap",
+        "duration": {"nanoseconds": max(0, end - start)},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": count,
+        "topics_with_message_count": [
+            {"topic_metadata": {"name": n, "type": t, "serialization_format": "cdr",
+                                "offered_qos_profiles": ""}, "message_count": c}
+            for n, t, c in topics],
+        "compression_format": "", "compression_mode": "",
+        "relative_file_paths": [storage.name],
+        "files": [{"path": storage.name, "starting_time": {"nanoseconds_since_epoch": start},
+                   "duration": {"nanoseconds": max(0, end - start)}, "message_count": count}],
+    }}
+    (folder / "metadata.yaml").write_text(yaml.safe_dump(meta))
+
+
+def _probe_storage(storage: Path) -> tuple[list[tuple[str, str, int]], int, int, int]:
+    if storage.suffix == ".db3":
+        import sqlite3
+
+        con = sqlite3.connect(f"file:{storage}?mode=ro", uri=True)
+        try:
+            rows = con.execute("SELECT t.name, t.type, COUNT(m.id), MIN(m.timestamp), "
+                               "MAX(m.timestamp) FROM topics t LEFT JOIN messages m ON "
+                               "m.topic_id = t.id GROUP BY t.id").fetchall()
+        finally:
+            con.close()
+        topics = [(r[0], r[1], int(r[2])) for r in rows]
+        starts = [r[3] for r in rows if r[3] is not None]
+        ends = [r[4] for r in rows if r[4] is not None]
+        return topics, min(starts, default=0), max(ends, default=0), sum(t[2] for t in topics)
+    # mcap: rosbags reads the summary itself; metadata counts only need to be plausible
+    from rosbags.rosbag2.storage_mcap import McapReader
+
+    reader = McapReader(storage)
+    reader.open()
+    try:
+        topics = [(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
+        md = reader.metadata
+        return topics, md.start_time, md.end_time, md.message_count
+    finally:
+        reader.close()
+
+
+def open_bag(path: str | os.PathLike) -> Bag:
+    """Open a bag for reading (a context manager); see the module docstring."""
+    return Bag(path).open()
+
+
+# ============================================================================================
+# convenience readers
+# ============================================================================================
+
+def read_messages(bag_path: str | os.PathLike, topics: Iterable[str] | None = None, **kw: Any
+                  ) -> Iterator[BagMessage]:
+    with open_bag(bag_path) as bag:
+        yield from bag.messages(topics, **kw)
+
+
+def message_to_scan(m: BagMessage, *, keep_invalid: bool = False, model: str | None = None
+                    ) -> Scan:
+    """A PointCloud2 or VelodyneScan message as a Scan."""
+    where = f"{m.msgtype} on {m.topic}"
+    if m.msgtype == POINTCLOUD2:
+        from .pointcloud2 import pointcloud2_to_scan
+
+        return pointcloud2_to_scan(m.msg, keep_invalid=keep_invalid, where=where)
+    if m.msgtype == VELODYNE_SCAN:
+        from .velodyne import velodyne_scan_to_scan
+
+        return velodyne_scan_to_scan(m.msg, model=model)
+    raise FormatError(f"{where} is not a point cloud (PointCloud2 or VelodyneScan)")
+
+
+def read_scans(bag_path: str | os.PathLike, topic: str, *, start_ns: int | None = None,
+               end_ns: int | None = None, keep_invalid: bool = False,
+               velodyne_model: str | None = None) -> Iterator[Scan]:
+    """Every scan of a PointCloud2 or VelodyneScan topic, in bag order."""
+    with open_bag(bag_path) as bag:
+        info = bag.check_topics([topic]) and bag.topics[topic]
+        if info.msgtype not in SCAN_TYPES:
+            raise BagError(f"{bag_path}: topic {topic} carries {info.msgtype}, not a point cloud")
+        for m in bag.messages([topic], start_ns=start_ns, end_ns=end_ns):
+            yield message_to_scan(m, keep_invalid=keep_invalid, model=velodyne_model)
+
+
+def read_images(bag_path: str | os.PathLike, topic: str, **kw: Any
+                ) -> Iterator[tuple[int, str, np.ndarray, str]]:
+    """``(stamp_ns, frame_id, image array, encoding)`` of an Image or CompressedImage topic."""
+    from .images import message_to_image
+    from .pointcloud2 import stamp_to_ns
+
+    with open_bag(bag_path) as bag:
+        bag.check_topics([topic])
+        for m in bag.messages([topic], **kw):
+            img, enc = message_to_image(m.msg, m.msgtype, where=f"{m.msgtype} on {topic}")
+            yield stamp_to_ns(m.msg.header.stamp), str(m.msg.header.frame_id), img, enc
+
+
+def read_camera_infos(bag_path: str | os.PathLike, topic: str, **kw: Any
+                      ) -> Iterator[tuple[int, Any]]:
+    """``(stamp_ns, CameraModel)`` of a CameraInfo topic."""
+    from .images import camera_info_to_model
+    from .pointcloud2 import stamp_to_ns
+
+    with open_bag(bag_path) as bag:
+        bag.check_topics([topic])
+        for m in bag.messages([topic], **kw):
+            yield stamp_to_ns(m.msg.header.stamp), camera_info_to_model(m.msg)
+

@@ -1,0 +1,253 @@
+"""``sensor_msgs/PointCloud2`` to and from ``Scan``, through a numpy structured dtype.
+
+Decoding builds one dtype from the message's ``PointField`` list (offsets, datatypes INT8 …
+FLOAT64, ``count > 1``, byte order) with ``itemsize = point_step`` and views the data buffer
+with strides ``(row_step, point_step)``; padding between fields, gaps at the end of a point and
+at the end of a row (organised clouds, ``height > 1``) are skipped by the strides. No Python code
+runs per point. Points with a NaN/Inf coordinate are dropped unless ``keep_invalid=True``.
+
+x, y, z become ``points_xyz``; intensity, ring and per-point time are found under the names
+drivers use (``intensity``/``reflectivity``/``i``, ``ring``/``channel``/``laser_id``, ``t``/
+``time``/``timestamp``/``time_stamp``/``offset_time`` …) and stored under the canonical names
+``intensity`` (float32), ``ring`` (uint16) and ``time_offset_ns`` (int64 ns after the header
+stamp); every other field is kept under its own name.
+
+Encoding (:func:`scan_to_pointcloud2`) writes the Velodyne driver's layout: ``x y z intensity``
+float32, ``ring`` uint16 and ``time`` float32 seconds after the stamp (or ``t`` uint32 ns), plus
+any other numeric field of the scan.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import FormatError, UsageError
+from ..scan import Scan
+from .clouds import canonical_fields
+
+__all__ = ["POINTFIELD_DTYPES", "pointcloud2_dtype", "pointcloud2_to_array",
+           "pointcloud2_to_scan", "scan_to_pointcloud2", "make_header", "stamp_to_ns",
+           "CloudLayout", "pointcloud2_layout"]
+
+# sensor_msgs/PointField datatype constants
+POINTFIELD_DTYPES: dict[int, np.dtype] = {
+    1: np.dtype(np.int8), 2: np.dtype(np.uint8), 3: np.dtype(np.int16), 4: np.dtype(np.uint16),
+    5: np.dtype(np.int32), 6: np.dtype(np.uint32), 7: np.dtype(np.float32),
+    8: np.dtype(np.float64),
+}
+_DTYPE_CODES = {v: k for k, v in POINTFIELD_DTYPES.items()}
+_MAX_POINTS = 1 << 31
+
+
+def stamp_to_ns(stamp: Any) -> int:
+    """A ROS ``Time`` (``sec``/``nanosec`` in ROS 2, ``sec``/``nanosec`` in rosbags' ROS 1) to ns."""
+    sec = getattr(stamp, "sec", 0)
+    nsec = getattr(stamp, "nanosec", getattr(stamp, "nsec", 0))
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+@dataclass(frozen=True)
+class CloudLayout:
+    """What ``v2imap info`` shows of a PointCloud2: fields and points per message."""
+
+    fields: tuple[str, ...]
+    points: int
+    point_step: int
+    height: int
+    width: int
+    is_bigendian: bool
+
+
+def pointcloud2_layout(msg: Any) -> CloudLayout:
+    names = []
+    for f in msg.fields:
+        dt = POINTFIELD_DTYPES.get(int(f.datatype))
+        code = dt.str[1:] if dt is not None else f"?{f.datatype}"
+        names.append(f"{f.name}:{code}" + (f"x{f.count}" if int(f.count) > 1 else ""))
+    return CloudLayout(tuple(names), int(msg.height) * int(msg.width), int(msg.point_step),
+                       int(msg.height), int(msg.width), bool(msg.is_bigendian))
+
+
+def pointcloud2_dtype(fields: list[Any], point_step: int, is_bigendian: bool,
+                      where: str = "PointCloud2") -> np.dtype:
+    """The structured dtype of one point (``itemsize = point_step``)."""
+    names: list[str] = []
+    formats: list[Any] = []
+    offsets: list[int] = []
+    seen: dict[str, int] = {}
+    order = ">" if is_bigendian else "<"
+    if point_step <= 0:
+        raise FormatError(f"{where}: point_step {point_step} must be positive")
+    for f in fields:
+        base = POINTFIELD_DTYPES.get(int(f.datatype))
+        if base is None:
+            raise FormatError(f"{where}: field {f.name!r} has unknown datatype {f.datatype} "
+                              f"(PointField defines 1..8, INT8..FLOAT64)")
+        count = int(f.count) if int(f.count) > 0 else 1  # count 0 means 1 in some writers
+        offset = int(f.offset)
+        size = base.itemsize * count
+        if offset < 0 or offset + size > point_step:
+            raise FormatError(f"{where}: field {f.name!r} (offset {offset}, {size} bytes) lies "
+                              f"outside point_step {point_step}")
+        name = str(f.name) or "_"
+        if name in seen:
+            seen[name] += 1
+            name = f"{name}_{seen[name]}"
+        else:
+            seen[name] = 0
+        names.append(name)
+        dt = base.newbyteorder(order)
+        formats.append(dt if count == 1 else (dt, (count,)))
+        offsets.append(offset)
+    try:
+        return np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                         "itemsize": point_step})
+    except (ValueError, TypeError) as exc:
+        raise FormatError(f"{where}: inconsistent field layout ({exc})") from None
+
+
+def pointcloud2_to_array(msg: Any, where: str = "PointCloud2") -> np.ndarray:
+    """A (height*width,) structured view of the message's points (no copy where possible)."""
+    height, width = int(msg.height), int(msg.width)
+    point_step, row_step = int(msg.point_step), int(msg.row_step)
+    if height < 0 or width < 0 or height * width > _MAX_POINTS:
+        raise FormatError(f"{where}: height {height} x width {width} is not a cloud size")
+    dt = pointcloud2_dtype(list(msg.fields), point_step, bool(msg.is_bigendian), where)
+    data = msg.data
+    buf = data if isinstance(data, np.ndarray) else np.frombuffer(bytes(data), np.uint8)
+    buf = buf.reshape(-1).view(np.uint8)
+    n = height * width
+    if n == 0:
+        return np.zeros(0, dtype=dt)
+    if height > 1 and row_step < width * point_step:
+        raise FormatError(f"{where}: row_step {row_step} is shorter than width*point_step "
+                          f"({width}*{point_step})")
+    if height == 1:
+        row_step = width * point_step  # row_step of a single row does not matter
+    need = (height - 1) * row_step + width * point_step
+    if len(buf) < need:
+        raise FormatError(f"{where}: data holds {len(buf)} bytes, but {height}x{width} points "
+                          f"of {point_step} bytes need {need}")
+    if not buf.flags.c_contiguous:
+        buf = np.ascontiguousarray(buf)
+    arr = np.ndarray(shape=(height, width), dtype=dt, buffer=buf, offset=0,
+                     strides=(row_step, point_step))
+    return arr.reshape(-1) if row_step == width * point_step else arr.copy().reshape(-1)
+
+
+_XYZ_NAMES = ("x", "y", "z")
+
+
+def pointcloud2_to_scan(msg: Any, *, keep_invalid: bool = False, where: str = "PointCloud2",
+                        canonical: bool = True) -> Scan:
+    """Decode a PointCloud2 message into a Scan (see the module docstring)."""
+    arr = pointcloud2_to_array(msg, where)
+    names = list(arr.dtype.names or ())
+    missing = [c for c in _XYZ_NAMES if c not in names]
+    if missing:
+        raise FormatError(f"{where}: the cloud has no {'/'.join(missing)} field (fields: "
+                          f"{' '.join(names) or 'none'}); a point cloud needs x, y and z")
+    header = getattr(msg, "header", None)
+    stamp_ns = stamp_to_ns(header.stamp) if header is not None else 0
+    frame_id = str(getattr(header, "frame_id", "")) if header is not None else ""
+    xyz = np.empty((len(arr), 3), dtype=np.float64)
+    for i, c in enumerate(_XYZ_NAMES):
+        col = arr[c]
+        if col.ndim != 1:
+            raise FormatError(f"{where}: field {c} has count > 1; x, y and z must be scalars")
+        xyz[:, i] = col
+    named: dict[str, np.ndarray] = {}
+    for name in names:
+        if name in _XYZ_NAMES or name.startswith("_"):
+            continue
+        col = arr[name]
+        if col.ndim > 1:
+            for j in range(col.shape[1]):
+                named[f"{name}_{j}"] = col[:, j].astype(col.dtype.newbyteorder("="))
+        else:
+            named[name] = col.astype(col.dtype.newbyteorder("="))
+    fields = canonical_fields(named, stamp_ns) if canonical else named
+    if not keep_invalid:
+        finite = np.isfinite(xyz).all(axis=1)
+        if not finite.all():
+            xyz = xyz[finite]
+            fields = {k: v[finite] for k, v in fields.items()}
+    return Scan(xyz, stamp_ns, frame_id, fields)
+
+
+def make_header(typestore: Any, stamp_ns: int, frame_id: str, seq: int = 0) -> Any:
+    """A ``std_msgs/Header`` of the given typestore (ROS 1 headers carry ``seq``)."""
+    types = typestore.types
+    Time = types["builtin_interfaces/msg/Time"]
+    Header = types["std_msgs/msg/Header"]
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    stamp = Time(sec=sec, nanosec=nsec)
+    if "seq" in Header.__dataclass_fields__:
+        return Header(seq=seq, stamp=stamp, frame_id=frame_id)
+    return Header(stamp=stamp, frame_id=frame_id)
+
+
+def scan_to_pointcloud2(scan: Scan, typestore: Any, *, stamp_ns: int | None = None,
+                        frame_id: str | None = None, time_field: str = "time",
+                        extra_fields: bool = True, seq: int = 0) -> Any:
+    """A PointCloud2 message (of ``typestore``'s class) holding the scan.
+
+    Layout: ``x y z intensity`` float32 at 0/4/8/12, ``ring`` uint16 at 16, the per-point time
+    at 20 (``time``: float32 seconds after the stamp, as the Velodyne driver writes it; ``t``:
+    uint32 ns, as Ouster's; ``none``: left out), then the scan's other numeric fields, each with
+    its own dtype (int64/uint64 as float64, which PointCloud2 lacks)."""
+    if time_field not in ("time", "t", "none"):
+        raise UsageError(f"time_field {time_field!r}: use time, t or none")
+    PointField = typestore.types["sensor_msgs/msg/PointField"]
+    n = len(scan)
+    layout: list[tuple[str, np.dtype, np.ndarray]] = []
+    for i, c in enumerate("xyz"):
+        layout.append((c, np.dtype(np.float32), scan.points_xyz[:, i]))
+    f = scan.fields
+    layout.append(("intensity", np.dtype(np.float32),
+                   f["intensity"] if "intensity" in f else np.zeros(n, np.float32)))
+    layout.append(("ring", np.dtype(np.uint16),
+                   f["ring"] if "ring" in f else np.zeros(n, np.uint16)))
+    offs = f.get("time_offset_ns")
+    if time_field == "time":
+        layout.append(("time", np.dtype(np.float32),
+                       (offs * 1e-9).astype(np.float32) if offs is not None else np.zeros(n)))
+    elif time_field == "t":
+        layout.append(("t", np.dtype(np.uint32),
+                       np.clip(offs, 0, 2**32 - 1) if offs is not None else np.zeros(n)))
+    if extra_fields:
+        for k, v in f.items():
+            if k in ("intensity", "ring", "time_offset_ns", "x", "y", "z"):
+                continue
+            v = np.asarray(v)
+            if v.ndim != 1 or v.dtype.kind not in "iuf":
+                continue
+            dt = v.dtype if v.dtype in _DTYPE_CODES else np.dtype(np.float64)
+            if v.dtype.kind == "f" and v.dtype.itemsize < 4:
+                dt = np.dtype(np.float32)
+            layout.append((k, dt, v))
+    names, formats, offsets, pos = [], [], [], 0
+    for name, dt, _ in layout:
+        pos = (pos + dt.itemsize - 1) // dt.itemsize * dt.itemsize  # natural alignment
+        names.append(name)
+        formats.append(dt.newbyteorder("<"))
+        offsets.append(pos)
+        pos += dt.itemsize
+    point_step = (pos + 3) // 4 * 4
+    dt_all = np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                       "itemsize": point_step})
+    arr = np.zeros(n, dtype=dt_all)
+    for name, _, values in layout:
+        arr[name] = values
+    fields = [PointField(name=name, offset=off, datatype=_DTYPE_CODES[np.dtype(fmt).newbyteorder("=")],
+                         count=1) for name, fmt, off in zip(names, formats, offsets)]
+    PointCloud2 = typestore.types["sensor_msgs/msg/PointCloud2"]
+    header = make_header(typestore, scan.stamp_ns if stamp_ns is None else stamp_ns,
+                         scan.frame_id if frame_id is None else frame_id, seq)
+    data = arr.view(np.uint8).reshape(-1) if n else np.zeros(0, np.uint8)
+    return PointCloud2(header=header, height=1, width=n, fields=fields, is_bigendian=False,
+                       point_step=point_step, row_step=point_step * n, data=data,
+                       is_dense=bool(np.isfinite(scan.points_xyz).all()))

@@ -1,0 +1,320 @@
+"""numba kernels of the NDT engine (hash-table voxel lookup, score / gradient / Hessian).
+
+Private: :mod:`v2imap.maps.ndt` is the public API, :mod:`v2imap.maps._reference` the plain
+numpy twin that the tests compare these kernels against.
+
+Conventions shared with the twin
+--------------------------------
+* A voxel of edge ``r`` has integer index ``floor(p / r)``; its key packs the three indices
+  (offset by ``_BIAS``) into 21 bits each. Keys outside that range never match a voxel.
+* Voxels live in an open-addressing hash table (``table_keys`` int64, ``-1`` = empty,
+  ``table_vals`` int32 voxel id), linear probing, capacity a power of two.
+* Per voxel: ``means`` (V,3), ``icov`` (V,6) = upper triangle xx xy xz yy yz zz of the
+  inverse covariance, ``valid`` (V,) uint8 (1 = has a Gaussian).
+* Pose perturbation: ``T(δ) = [Exp(ω) R, t + τ]`` with ``δ = (τ, ω)``; for a source point
+  ``x`` with ``z = R x`` the moved point is ``Exp(ω) z + t + τ``. So the point Jacobian is
+  ``[I | -[z]x]`` and the only second derivatives are the rotation ones,
+  ``∂²/∂ωi∂ωj = ½(e_i z_j + e_j z_i) - δ_ij z``.
+* Reductions: points are split into fixed chunks of ``CHUNK`` points; each chunk is summed
+  in index order into its own row and the rows are summed in order afterwards, so results do
+  not depend on the number of threads.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+_BIAS = 1 << 20
+_LIMIT = 1 << 21
+CHUNK = 256
+# exp(-50) ~ 2e-22: a neighbour this far out contributes nothing a float64 sum can see.
+_MAX_EXPONENT = 50.0
+
+# Neighbour offsets per search mode (first row is always the point's own voxel).
+_OFF1 = np.zeros((1, 3), dtype=np.int64)
+_OFF7 = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]],
+                 dtype=np.int64)
+_OFF27 = np.array([[0, 0, 0]] + [[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1)
+                                  for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)], dtype=np.int64)
+OFFSETS = {"DIRECT1": _OFF1, "DIRECT7": _OFF7, "DIRECT26": _OFF27, "RADIUS": _OFF27}
+
+
+@njit(cache=True, inline="always")
+def _hash(ix: int, iy: int, iz: int, mask: int) -> int:
+    return ((ix * 73856093) ^ (iy * 19349669) ^ (iz * 83492791)) & mask
+
+
+@njit(cache=True, inline="always")
+def _pack(ix: int, iy: int, iz: int) -> int:
+    return ((ix + _BIAS) << 42) | ((iy + _BIAS) << 21) | (iz + _BIAS)
+
+
+@njit(cache=True, inline="always")
+def _lookup(table_keys, table_vals, ix, iy, iz) -> int:
+    if ix < -_BIAS or ix >= _BIAS or iy < -_BIAS or iy >= _BIAS or iz < -_BIAS or iz >= _BIAS:
+        return -1
+    key = _pack(ix, iy, iz)
+    mask = table_keys.shape[0] - 1
+    h = _hash(ix, iy, iz, mask)
+    while True:
+        k = table_keys[h]
+        if k == key:
+            return table_vals[h]
+        if k == -1:
+            return -1
+        h = (h + 1) & mask
+
+
+@njit(cache=True)
+def insert_voxels(table_keys, table_vals, ijk, next_id):
+    """Look up (or insert, with ids from ``next_id`` on in order) each row of ``ijk`` (M,3).
+
+    Returns (ids (M,) int64, new next_id). The table must have room (load ≤ 0.5)."""
+    m = ijk.shape[0]
+    ids = np.empty(m, dtype=np.int64)
+    mask = table_keys.shape[0] - 1
+    for i in range(m):
+        ix, iy, iz = ijk[i, 0], ijk[i, 1], ijk[i, 2]
+        key = _pack(ix, iy, iz)
+        h = _hash(ix, iy, iz, mask)
+        while True:
+            k = table_keys[h]
+            if k == key:
+                ids[i] = table_vals[h]
+                break
+            if k == -1:
+                table_keys[h] = key
+                table_vals[h] = next_id
+                ids[i] = next_id
+                next_id += 1
+                break
+            h = (h + 1) & mask
+    return ids, next_id
+
+
+@njit(cache=True)
+def rehash(ijk, n, capacity):
+    """A fresh table of ``capacity`` slots holding voxels 0..n-1 (indices ``ijk``)."""
+    table_keys = np.full(capacity, -1, dtype=np.int64)
+    table_vals = np.full(capacity, -1, dtype=np.int32)
+    mask = capacity - 1
+    for v in range(n):
+        ix, iy, iz = ijk[v, 0], ijk[v, 1], ijk[v, 2]
+        key = _pack(ix, iy, iz)
+        h = _hash(ix, iy, iz, mask)
+        while table_keys[h] != -1:
+            h = (h + 1) & mask
+        table_keys[h] = key
+        table_vals[h] = v
+    return table_keys, table_vals
+
+
+@njit(cache=True, inline="always")
+def _point_terms(y0, y1, y2, inv_res, radius2, table_keys, table_vals, means, icov, valid,
+                 offsets, d1, d2, out):
+    """Sum one point's neighbour terms into out[0..10]:
+    0 score, 1..3 s = Σ w C q, 4..9 P = Σ w (C - d2 (Cq)(Cq)^T) (xx xy xz yy yz zz),
+    10 number of neighbour voxels seen. w = d1 d2 exp(-d2/2 q^T C q)."""
+    bx = int(np.floor(y0 * inv_res))
+    by = int(np.floor(y1 * inv_res))
+    bz = int(np.floor(y2 * inv_res))
+    for j in range(out.shape[0]):
+        out[j] = 0.0
+    for k in range(offsets.shape[0]):
+        v = _lookup(table_keys, table_vals, bx + offsets[k, 0], by + offsets[k, 1],
+                    bz + offsets[k, 2])
+        if v < 0 or valid[v] == 0:
+            continue
+        q0 = y0 - means[v, 0]
+        q1 = y1 - means[v, 1]
+        q2 = y2 - means[v, 2]
+        if radius2 > 0.0 and q0 * q0 + q1 * q1 + q2 * q2 > radius2:
+            continue
+        out[10] += 1.0
+        cxx = icov[v, 0]
+        cxy = icov[v, 1]
+        cxz = icov[v, 2]
+        cyy = icov[v, 3]
+        cyz = icov[v, 4]
+        czz = icov[v, 5]
+        b0 = cxx * q0 + cxy * q1 + cxz * q2
+        b1 = cxy * q0 + cyy * q1 + cyz * q2
+        b2 = cxz * q0 + cyz * q1 + czz * q2
+        ex = 0.5 * d2 * (q0 * b0 + q1 * b1 + q2 * b2)
+        if ex > _MAX_EXPONENT:
+            continue
+        e = np.exp(-ex)
+        out[0] += -d1 * e
+        w = d1 * d2 * e
+        out[1] += w * b0
+        out[2] += w * b1
+        out[3] += w * b2
+        wd = w * d2
+        out[4] += w * cxx - wd * b0 * b0
+        out[5] += w * cxy - wd * b0 * b1
+        out[6] += w * cxz - wd * b0 * b2
+        out[7] += w * cyy - wd * b1 * b1
+        out[8] += w * cyz - wd * b1 * b2
+        out[9] += w * czz - wd * b2 * b2
+
+
+@njit(cache=True, parallel=True)
+def score_derivatives(src, R, t, res, radius, table_keys, table_vals, means, icov, valid,
+                      offsets, d1, d2):
+    """Score, gradient (6) and Hessian (6,6) of the NDT score at pose (R, t).
+
+    Returns (score, gradient, hessian, points_with_neighbours)."""
+    n = src.shape[0]
+    nchunks = (n + CHUNK - 1) // CHUNK
+    part = np.zeros((nchunks, 29))
+    inv_res = 1.0 / res
+    radius2 = radius * radius
+    for c in prange(nchunks):
+        acc = np.zeros(29)
+        o = np.zeros(11)
+        for i in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            x0, x1, x2 = src[i, 0], src[i, 1], src[i, 2]
+            z0 = R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2
+            z1 = R[1, 0] * x0 + R[1, 1] * x1 + R[1, 2] * x2
+            z2 = R[2, 0] * x0 + R[2, 1] * x1 + R[2, 2] * x2
+            _point_terms(z0 + t[0], z1 + t[1], z2 + t[2], inv_res, radius2, table_keys,
+                         table_vals, means, icov, valid, offsets, d1, d2, o)
+            if o[10] == 0.0:
+                continue
+            acc[28] += 1.0
+            if o[0] == 0.0:
+                continue
+            s0, s1, s2 = o[1], o[2], o[3]
+            pxx, pxy, pxz, pyy, pyz, pzz = o[4], o[5], o[6], o[7], o[8], o[9]
+            acc[0] += o[0]
+            # gradient: [s, z x s]
+            acc[1] += s0
+            acc[2] += s1
+            acc[3] += s2
+            acc[4] += z1 * s2 - z2 * s1
+            acc[5] += z2 * s0 - z0 * s2
+            acc[6] += z0 * s1 - z1 * s0
+            # A = -[z]x ; PA = P @ A (3x3), columns of A: A[:,0]=(0,-z2,z1), A[:,1]=(z2,0,-z0),
+            # A[:,2]=(-z1,z0,0)
+            pa00 = -pxy * z2 + pxz * z1
+            pa01 = pxx * z2 - pxz * z0
+            pa02 = -pxx * z1 + pxy * z0
+            pa10 = -pyy * z2 + pyz * z1
+            pa11 = pxy * z2 - pyz * z0
+            pa12 = -pxy * z1 + pyy * z0
+            pa20 = -pyz * z2 + pzz * z1
+            pa21 = pxz * z2 - pzz * z0
+            pa22 = -pxz * z1 + pyz * z0
+            # A^T P A: (A^T)[i,:] = A[:,i]
+            aa00 = -z2 * pa10 + z1 * pa20
+            aa01 = -z2 * pa11 + z1 * pa21
+            aa02 = -z2 * pa12 + z1 * pa22
+            aa11 = z2 * pa01 - z0 * pa21
+            aa12 = z2 * pa02 - z0 * pa22
+            aa22 = -z1 * pa02 + z0 * pa12
+            # second-derivative term s^T Hx_ij = ½(s_i z_j + s_j z_i) - δ_ij (s·z)
+            sz = s0 * z0 + s1 * z1 + s2 * z2
+            # upper triangle of 6x6 in row-major order: 21 entries at acc[7..27]
+            acc[7] += pxx
+            acc[8] += pxy
+            acc[9] += pxz
+            acc[10] += pa00
+            acc[11] += pa01
+            acc[12] += pa02
+            acc[13] += pyy
+            acc[14] += pyz
+            acc[15] += pa10
+            acc[16] += pa11
+            acc[17] += pa12
+            acc[18] += pzz
+            acc[19] += pa20
+            acc[20] += pa21
+            acc[21] += pa22
+            acc[22] += aa00 + s0 * z0 - sz
+            acc[23] += aa01 + 0.5 * (s0 * z1 + s1 * z0)
+            acc[24] += aa02 + 0.5 * (s0 * z2 + s2 * z0)
+            acc[25] += aa11 + s1 * z1 - sz
+            acc[26] += aa12 + 0.5 * (s1 * z2 + s2 * z1)
+            acc[27] += aa22 + s2 * z2 - sz
+        part[c, :] = acc
+    tot = np.zeros(29)
+    for c in range(nchunks):
+        for j in range(29):
+            tot[j] += part[c, j]
+    grad = tot[1:7].copy()
+    hess = np.empty((6, 6))
+    k = 7
+    for i in range(6):
+        for j in range(i, 6):
+            hess[i, j] = tot[k]
+            hess[j, i] = tot[k]
+            k += 1
+    return tot[0], grad, hess, int(tot[28])
+
+
+@njit(cache=True, parallel=True)
+def score_metrics(src, R, t, res, radius, table_keys, table_vals, means, icov, valid,
+                  offsets, d1, d2):
+    """Score and health figures at pose (R, t), no derivatives.
+
+    Returns (score, nvtl_sum, points_with_neighbours, sq_dist_sum, rms_lever2_sum):
+    nvtl_sum = Σ over points with a neighbour of the best single-voxel score; sq_dist_sum =
+    Σ over those points of the squared distance to the nearest neighbour-voxel mean;
+    rms_lever2_sum = Σ over those points of |R x|² (for scaling rotations)."""
+    n = src.shape[0]
+    nchunks = (n + CHUNK - 1) // CHUNK
+    part = np.zeros((nchunks, 5))
+    inv_res = 1.0 / res
+    radius2 = radius * radius
+    for c in prange(nchunks):
+        acc = np.zeros(5)
+        for i in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            x0, x1, x2 = src[i, 0], src[i, 1], src[i, 2]
+            z0 = R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2
+            z1 = R[1, 0] * x0 + R[1, 1] * x1 + R[1, 2] * x2
+            z2 = R[2, 0] * x0 + R[2, 1] * x1 + R[2, 2] * x2
+            y0 = z0 + t[0]
+            y1 = z1 + t[1]
+            y2 = z2 + t[2]
+            bx = int(np.floor(y0 * inv_res))
+            by = int(np.floor(y1 * inv_res))
+            bz = int(np.floor(y2 * inv_res))
+            seen = 0
+            best = 0.0
+            dmin = np.inf
+            for k in range(offsets.shape[0]):
+                v = _lookup(table_keys, table_vals, bx + offsets[k, 0], by + offsets[k, 1],
+                            bz + offsets[k, 2])
+                if v < 0 or valid[v] == 0:
+                    continue
+                q0 = y0 - means[v, 0]
+                q1 = y1 - means[v, 1]
+                q2 = y2 - means[v, 2]
+                qq = q0 * q0 + q1 * q1 + q2 * q2
+                if radius2 > 0.0 and qq > radius2:
+                    continue
+                seen += 1
+                if qq < dmin:
+                    dmin = qq
+                b0 = icov[v, 0] * q0 + icov[v, 1] * q1 + icov[v, 2] * q2
+                b1 = icov[v, 1] * q0 + icov[v, 3] * q1 + icov[v, 4] * q2
+                b2 = icov[v, 2] * q0 + icov[v, 4] * q1 + icov[v, 5] * q2
+                ex = 0.5 * d2 * (q0 * b0 + q1 * b1 + q2 * b2)
+                if ex > _MAX_EXPONENT:
+                    continue
+                sc = -d1 * np.exp(-ex)
+                acc[0] += sc
+                if sc > best:
+                    best = sc
+            if seen > 0:
+                acc[1] += best
+                acc[2] += 1.0
+                acc[3] += dmin
+                acc[4] += z0 * z0 + z1 * z1 + z2 * z2
+        part[c, :] = acc
+    tot = np.zeros(5)
+    for c in range(nchunks):
+        for j in range(5):
+            tot[j] += part[c, j]
+    return tot[0], tot[1], int(tot[2]), tot[3], tot[4]

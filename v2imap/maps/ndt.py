@@ -1,0 +1,535 @@
+"""NDT registration (point-to-distribution, Magnusson 2009): the engine under ``v2imap register``,
+map building and localization.
+
+API
+---
+``NdtMap.build(points_xyz, resolutions, *, min_points_per_voxel=6, eigenvalue_ratio=0.01)``
+    Voxel Gaussians of a target cloud at one or more resolutions (metres). Built once and
+    reused; ``add_points(points_xyz)`` extends it incrementally (running sums per voxel, only
+    touched voxels recomputed). Coarser resolutions that are integer multiples of a built one
+    are derived exactly from its sums on first use, so ``NdtMap.build(pts, 1.0)`` serves the
+    default 4 → 2 → 1 m coarse-to-fine schedule. ``prepare(options)`` derives them up front.
+``ndt_align(source_xyz, target_map, *, init_T_target_source=np.eye(4), options=NdtOptions())``
+    → ``RegistrationResult``. Newton's method with the analytic Hessian, a trust-region cap and
+    a backtracking (Armijo) line search, coarse-to-fine over ``options.coarse_to_fine`` then
+    ``options.resolution``.
+``score_pose(source_xyz, target_map, T_target_source, resolution=None, neighbor_search="DIRECT7")``
+    → ``(transform_probability, nvtl)`` without optimising (multi-hypothesis scoring).
+
+Model and score (PCL's; ``../shared/anchors/registration/NDT_NOTES.md``): per-voxel unbiased
+covariance, at least ``min_points_per_voxel`` (6) points, eigenvalues clamped to
+``eigenvalue_ratio`` (0.01) of the largest; outlier-mixture constants d1, d2 from
+``outlier_ratio`` (0.55) and the resolution; a source point ``x`` moved to ``x'`` scores
+``Σ_k -d1 exp(-d2/2 q_k^T Σ_k^-1 q_k)``, ``q_k = x' - μ_k``, summed over the neighbour voxels of
+``neighbor_search``: DIRECT1 (own voxel), DIRECT7 (own + 6 faces), DIRECT26 (own + all 26
+around; ndt_omp's DIRECT26 omits the own voxel, which we do not copy) or RADIUS (every voxel
+whose mean lies within one resolution, exact: such a voxel is always in the 3×3×3 block).
+
+Pose parameterisation (derivatives, Hessian, covariance): ``δ = (τ, ω)`` perturbs
+``T = [R, t]`` to ``[Exp(ω) R, t + τ]``: τ is the source origin's displacement in target axes
+(metres), ω a rotation vector about the source origin in target axes (radians).
+
+Convergence and health, one documented test each:
+* ``step_converged``: the Newton step at the final resolution is below
+  ``transformation_epsilon`` (m) and ``rotation_epsilon`` (rad). Hitting ``max_iterations`` is
+  never convergence (``hit_max_iterations``).
+* ``converged`` = ``step_converged`` and the final pose is plausible: at least ``min_overlap``
+  of the source points have a map voxel near them and NVTL/(-d1) ≥ ``min_nvtl_ratio``.
+  Otherwise ``reason`` says why, in one line.
+* Metrics at the final pose, final resolution, all source points: ``transform_probability``
+  = score / N (PCL); ``nvtl`` = mean over points with a neighbour of the best single-voxel
+  score (Autoware), bounded by -d1 (2.217 at 1 m); ``fitness`` = mean squared distance of
+  those points to the nearest neighbour-voxel *mean* (m²; not PCL's nearest-point fitness,
+  which needs the raw target); ``inlier_ratio`` = fraction of points with a neighbour.
+* ``hessian``: Hessian of the score (negative definite at a clean optimum, PCL's sign);
+  ``covariance`` = (-hessian)^-1, the Laplace approximation treating the score as a
+  log-likelihood (eigenvalues floored at 1e-9 of the largest so it always exists).
+* ``degenerate``: with rotations scaled by the RMS lever arm L of the matched points
+  (so metres compare with metres), the smallest / largest eigenvalue of -hessian is below
+  ``degeneracy_ratio``; ``degenerate_direction`` is that eigenvector in (τ, ω) units, unit norm.
+
+Reductions are in fixed chunks summed in order, so results do not depend on ``num_threads``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..errors import InputError, RegistrationError, UsageError
+from .voxel_gaussians import VoxelLevel
+
+__all__ = ["NdtOptions", "NdtMap", "RegistrationResult", "ndt_align", "score_pose",
+           "gauss_constants", "NEIGHBOR_SEARCHES"]
+
+NEIGHBOR_SEARCHES = ("DIRECT1", "DIRECT7", "DIRECT26", "RADIUS")
+MIN_SOURCE_POINTS = 10
+
+
+@dataclass(frozen=True)
+class NdtOptions:
+    """Every knob of :func:`ndt_align` (defaults chosen on the hdl32 pair and the simulator)."""
+
+    resolution: float = 1.0
+    # coarser resolutions run first (only those larger than ``resolution``); () = single level
+    coarse_to_fine: tuple[float, ...] = (4.0, 2.0)
+    neighbor_search: str = "DIRECT7"
+    max_iterations: int = 30                 # Newton iterations per resolution
+    transformation_epsilon: float = 1e-3     # m: final Newton step translation for convergence
+    rotation_epsilon: float = 2e-4           # rad: final Newton step rotation for convergence
+    coarse_epsilon_factor: float = 10.0      # coarse levels stop at this many times the epsilons
+    max_step: float | None = None            # m per Newton step (trust region); None = resolution
+    max_rotation_step: float = 0.25          # rad per Newton step
+    line_search: bool = True                 # backtracking Armijo line search on each step
+    max_line_search_trials: int = 10
+    outlier_ratio: float = 0.55
+    min_points_per_voxel: int | None = None  # None = the map's (6 unless built otherwise)
+    eigenvalue_ratio: float | None = None    # None = the map's (0.01 unless built otherwise)
+    coarse_max_points: int = 4000            # source points used at coarse levels (stride subsample)
+    min_overlap: float = 0.1                 # fraction of source points near a map voxel
+    min_nvtl_ratio: float = 0.15             # NVTL / (-d1) below this: not a plausible pose
+    degeneracy_ratio: float = 1e-3           # scaled Hessian eigenvalue ratio below this: degenerate
+    num_threads: int | None = None           # numba threads; None = numba's default
+
+    def levels(self) -> list[float]:
+        r = float(self.resolution)
+        coarse = sorted({float(c) for c in self.coarse_to_fine if float(c) > r * (1 + 1e-9)},
+                        reverse=True)
+        return coarse + [r]
+
+    def validate(self) -> None:
+        if not (self.resolution > 0 and math.isfinite(self.resolution)):
+            raise UsageError(f"NDT resolution must be a positive number of metres, got {self.resolution}")
+        if self.neighbor_search not in NEIGHBOR_SEARCHES:
+            raise UsageError(f"neighbor_search must be one of {', '.join(NEIGHBOR_SEARCHES)}, "
+                             f"got {self.neighbor_search!r}")
+        if self.max_iterations < 1:
+            raise UsageError(f"max_iterations must be at least 1, got {self.max_iterations}")
+        if not 0.0 <= self.outlier_ratio < 1.0:
+            raise UsageError(f"outlier_ratio must be in [0, 1), got {self.outlier_ratio}")
+        if self.transformation_epsilon <= 0 or self.rotation_epsilon <= 0:
+            raise UsageError("transformation_epsilon and rotation_epsilon must be positive")
+        if any(not (c > 0) for c in self.coarse_to_fine):
+            raise UsageError(f"coarse_to_fine resolutions must be positive, got {self.coarse_to_fine}")
+        if self.num_threads is not None and self.num_threads < 1:
+            raise UsageError(f"num_threads must be at least 1, got {self.num_threads}")
+
+
+@dataclass
+class RegistrationResult:
+    """Outcome of :func:`ndt_align`; see the module docstring for every field's definition."""
+
+    T_target_source: np.ndarray
+    converged: bool
+    iterations: int
+    fitness: float
+    transform_probability: float
+    nvtl: float
+    covariance: np.ndarray
+    hessian: np.ndarray
+    degenerate: bool
+    degenerate_direction: np.ndarray
+    reason: str = ""
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    step_converged: bool = False
+    hit_max_iterations: bool = False
+    inlier_ratio: float = 0.0
+    nvtl_ratio: float = 0.0
+    degeneracy: float = 0.0          # smallest / largest eigenvalue of the scaled -hessian
+    iterations_per_level: dict[str, int] = field(default_factory=dict)
+    resolution: float = 0.0
+    neighbor_search: str = ""
+    num_source_points: int = 0
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (arrays as nested lists)."""
+        out = asdict(self)
+        for k, v in out.items():
+            if isinstance(v, np.ndarray):
+                out[k] = v.tolist()
+        return out
+
+
+def gauss_constants(resolution: float, outlier_ratio: float = 0.55) -> tuple[float, float]:
+    """PCL's outlier-mixture constants (d1 < 0, d2 > 0) for one resolution (thesis eq. 6.8)."""
+    c1 = 10.0 * (1.0 - outlier_ratio)
+    c2 = outlier_ratio / resolution ** 3
+    d3 = -math.log(c2) if c2 > 0 else 0.0
+    if c2 > 0:
+        d1 = -math.log(c1 + c2) - d3
+        d2 = -2.0 * math.log((-math.log(c1 * math.exp(-0.5) + c2) - d3) / d1)
+    else:  # no outliers: the plain Gaussian, d1 = -1, d2 = 1
+        d1, d2 = -1.0, 1.0
+    return d1, d2
+
+
+def _check_points(points_xyz: np.ndarray, what: str) -> np.ndarray:
+    pts = np.asarray(points_xyz, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"{what} must be an (N, 3) array of x y z, got shape {pts.shape}")
+    bad = ~np.all(np.isfinite(pts), axis=1)
+    if bad.any():
+        raise InputError(f"{what} has {int(bad.sum())} points with NaN or infinite coordinates; "
+                         f"drop them first (e.g. v2imap filter, or points[np.isfinite(points).all(1)])")
+    return np.ascontiguousarray(pts)
+
+
+def _same(a: float, b: float) -> bool:
+    return abs(a - b) <= 1e-9 * max(abs(a), abs(b))
+
+
+class NdtMap:
+    """Voxel Gaussians of a target cloud at one or more resolutions."""
+
+    def __init__(self, resolutions: Sequence[float] | float, *, min_points_per_voxel: int = 6,
+                 eigenvalue_ratio: float = 0.01) -> None:
+        res = [float(resolutions)] if np.isscalar(resolutions) else [float(r) for r in resolutions]
+        if not res or any(not (r > 0 and math.isfinite(r)) for r in res):
+            raise UsageError(f"NDT map resolutions must be positive numbers of metres, got {resolutions}")
+        if min_points_per_voxel < 3:
+            raise UsageError(f"min_points_per_voxel must be at least 3 (a covariance needs them), "
+                             f"got {min_points_per_voxel}")
+        if not 0.0 < eigenvalue_ratio <= 1.0:
+            raise UsageError(f"eigenvalue_ratio must be in (0, 1], got {eigenvalue_ratio}")
+        self.min_points_per_voxel = int(min_points_per_voxel)
+        self.eigenvalue_ratio = float(eigenvalue_ratio)
+        self._built = sorted(set(res))
+        # (resolution, min points, eigenvalue ratio) -> level; the built ones plus derived ones
+        self._levels: dict[tuple[float, int, float], VoxelLevel] = {
+            (r, self.min_points_per_voxel, self.eigenvalue_ratio):
+                VoxelLevel(r, min_points_per_voxel=self.min_points_per_voxel,
+                           eigenvalue_ratio=self.eigenvalue_ratio) for r in self._built}
+        self.num_points = 0
+
+    @classmethod
+    def build(cls, points_xyz: np.ndarray, resolutions: Sequence[float] | float, *,
+              min_points_per_voxel: int = 6, eigenvalue_ratio: float = 0.01) -> NdtMap:
+        """Voxel Gaussians of ``points_xyz`` (N,3, target frame) at ``resolutions`` (m)."""
+        m = cls(resolutions, min_points_per_voxel=min_points_per_voxel,
+                eigenvalue_ratio=eigenvalue_ratio)
+        m.add_points(points_xyz)
+        return m
+
+    def add_points(self, points_xyz: np.ndarray) -> None:
+        """Add points (target frame) to every level; only the touched voxels are recomputed."""
+        pts = _check_points(points_xyz, "map points")
+        if len(pts) == 0:
+            return
+        for level in self._levels.values():
+            level.add_points(pts)
+        self.num_points += len(pts)
+
+    @property
+    def resolutions(self) -> tuple[float, ...]:
+        """Resolutions built from points (derived coarser ones are not listed)."""
+        return tuple(self._built)
+
+    @property
+    def num_voxels(self) -> int:
+        """Voxels with a Gaussian at the finest built resolution."""
+        return self._levels[(self._built[0], self.min_points_per_voxel,
+                             self.eigenvalue_ratio)].num_gaussians
+
+    def num_voxels_at(self, resolution: float) -> int:
+        return self.level(resolution).num_gaussians
+
+    def level(self, resolution: float, min_points_per_voxel: int | None = None,
+              eigenvalue_ratio: float | None = None) -> VoxelLevel:
+        """The voxel level at ``resolution`` (derived from a finer built level if needed)."""
+        mp = self.min_points_per_voxel if min_points_per_voxel is None else int(min_points_per_voxel)
+        er = self.eigenvalue_ratio if eigenvalue_ratio is None else float(eigenvalue_ratio)
+        r = float(resolution)
+        for (lr, lmp, ler), lvl in self._levels.items():
+            if _same(lr, r) and lmp == mp and ler == er:
+                return lvl
+        if mp < 3:
+            raise UsageError(f"min_points_per_voxel must be at least 3, got {mp}")
+        # derive from the coarsest built level that divides r into an integer factor
+        for b in sorted(self._built, reverse=True):
+            f = r / b
+            if f >= 1 - 1e-9 and abs(f - round(f)) < 1e-6:
+                src = self._levels[(b, self.min_points_per_voxel, self.eigenvalue_ratio)]
+                lvl = src.coarsened(int(round(f)), min_points_per_voxel=mp, eigenvalue_ratio=er)
+                self._levels[(r, mp, er)] = lvl
+                return lvl
+        raise RegistrationError(
+            f"the NDT map has resolutions {', '.join(f'{b:g}' for b in self._built)} m and "
+            f"{r:g} m is not an integer multiple of any; build the map at {r:g} m or a divisor of it")
+
+    def prepare(self, options: NdtOptions) -> None:
+        """Derive every level ``options`` will use now, so later alignments do not pay for it."""
+        for r in options.levels():
+            self.level(r, options.min_points_per_voxel, options.eigenvalue_ratio)
+
+
+# ---------------------------------------------------------------------------------------------
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    a = math.sqrt(float(w @ w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if a < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + (math.sin(a) / a) * K + ((1.0 - math.cos(a)) / (a * a)) * (K @ K)
+
+
+def _apply(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = _exp_so3(delta[3:]) @ T[:3, :3]
+    out[:3, 3] = T[:3, 3] + delta[:3]
+    return out
+
+
+class _Evaluator:
+    """Score evaluations of one source cloud against one level (numba kernels)."""
+
+    def __init__(self, src: np.ndarray, level: VoxelLevel, search: str, outlier_ratio: float):
+        from . import _kernels as K
+
+        self.K = K
+        self.src = src
+        self.args = level.kernel_args()
+        self.res = level.resolution
+        self.radius = level.resolution if search == "RADIUS" else 0.0
+        self.offsets = K.OFFSETS[search]
+        self.d1, self.d2 = gauss_constants(level.resolution, outlier_ratio)
+
+    def derivatives(self, T: np.ndarray):
+        R = np.ascontiguousarray(T[:3, :3])
+        t = np.ascontiguousarray(T[:3, 3])
+        return self.K.score_derivatives(self.src, R, t, self.res, self.radius, *self.args,
+                                        self.offsets, self.d1, self.d2)
+
+    def metrics(self, T: np.ndarray):
+        R = np.ascontiguousarray(T[:3, :3])
+        t = np.ascontiguousarray(T[:3, 3])
+        return self.K.score_metrics(self.src, R, t, self.res, self.radius, *self.args,
+                                    self.offsets, self.d1, self.d2)
+
+
+def _newton_direction(g: np.ndarray, H: np.ndarray):
+    """Step for minimising f = -score: solve (-H) Δ = g with eigenvalues made positive.
+
+    Returns (Δ, smallest eigenvalue of -H relative to its largest)."""
+    Hf = -H
+    Hf = 0.5 * (Hf + Hf.T)
+    lam, V = np.linalg.eigh(Hf)
+    top = max(float(np.max(np.abs(lam))), 1e-300)
+    # indefinite or singular directions: use |λ| with a floor (a descent direction always)
+    lam_mod = np.maximum(np.abs(lam), 1e-9 * top)
+    step = V @ ((V.T @ g) / lam_mod)
+    return step, float(lam[0] / top)
+
+
+def _optimise_level(ev: _Evaluator, T: np.ndarray, opts: NdtOptions, eps_t: float, eps_r: float,
+                    max_step: float):
+    """Newton iterations at one level. Returns (T, iterations, step_converged, failure)."""
+    score, g, H, nb = ev.derivatives(T)
+    if nb == 0:
+        return T, 0, False, "no source point lies near a map voxel"
+    its = 0
+    failure = ""
+    while its < opts.max_iterations:
+        step, lam_rel = _newton_direction(g, H)
+        nt = float(np.linalg.norm(step[:3]))
+        nr = float(np.linalg.norm(step[3:]))
+        if nt < eps_t and nr < eps_r and lam_rel > -1e-3:
+            # the remaining Newton step is below the tolerances: take it and stop
+            T = _apply(T, step)
+            its += 1
+            return T, its, True, ""
+        scale = min(1.0, max_step / max(nt, 1e-300), opts.max_rotation_step / max(nr, 1e-300))
+        step = step * scale
+        f0 = -score
+        slope = float(-g @ step)  # directional derivative of f; < 0 for a descent direction
+        its += 1
+        T_try = _apply(T, step)
+        s_try, g_try, H_try, nb_try = ev.derivatives(T_try)
+        if not opts.line_search or -s_try <= f0 + 1e-4 * slope:
+            T, score, g, H = T_try, s_try, g_try, H_try
+            continue
+        alpha = 1.0
+        f_try = -s_try
+        accepted = False
+        for _ in range(opts.max_line_search_trials):
+            denom = 2.0 * (f_try - f0 - slope * alpha)
+            a_new = -slope * alpha * alpha / denom if denom > 0 else 0.5 * alpha
+            alpha = min(max(a_new, 0.1 * alpha), 0.5 * alpha)
+            T_try = _apply(T, alpha * step)
+            f_try = -ev.metrics(T_try)[0]
+            if f_try <= f0 + 1e-4 * alpha * slope:
+                accepted = True
+                break
+        if not accepted:
+            failure = (f"the line search found no better pose along the Newton step "
+                       f"({nt:.3g} m, {math.degrees(nr):.3g} deg)")
+            return T, its, False, failure
+        T = T_try
+        score, g, H, nb = ev.derivatives(T)
+    return T, its, False, failure
+
+
+def _subsample(src: np.ndarray, max_points: int) -> np.ndarray:
+    if max_points <= 0 or len(src) <= max_points:
+        return src
+    stride = int(math.ceil(len(src) / max_points))
+    return np.ascontiguousarray(src[::stride])
+
+
+class _Threads:
+    def __init__(self, n: int | None):
+        self.n = n
+        self.old = None
+
+    def __enter__(self):
+        if self.n is not None:
+            import numba
+
+            self.old = numba.get_num_threads()
+            numba.set_num_threads(max(1, min(int(self.n), numba.config.NUMBA_NUM_THREADS)))
+        return self
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            import numba
+
+            numba.set_num_threads(self.old)
+
+
+def _check_init(T: np.ndarray) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise UsageError("init_T_target_source must be a finite 4x4 matrix")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) <= 0:
+        raise UsageError("init_T_target_source's rotation block is not a rotation matrix "
+                         "(orthonormal, determinant +1)")
+    U, _, Vt = np.linalg.svd(R)
+    out = np.eye(4)
+    out[:3, :3] = U @ Vt
+    out[:3, 3] = T[:3, 3]
+    return out
+
+
+def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
+              init_T_target_source: np.ndarray | None = None,
+              options: NdtOptions | None = None) -> RegistrationResult:
+    """Align ``source_xyz`` (N,3, source frame) to ``target_map``; see the module docstring."""
+    opts = options or NdtOptions()
+    opts.validate()
+    T0 = _check_init(np.eye(4) if init_T_target_source is None else init_T_target_source)
+    src = _check_points(source_xyz, "source cloud")
+    if len(src) < MIN_SOURCE_POINTS:
+        raise RegistrationError(f"the source cloud has {len(src)} points; NDT needs at least "
+                                f"{MIN_SOURCE_POINTS} (check the voxel size and crop)")
+    if target_map.num_points == 0:
+        raise RegistrationError("the target NDT map is empty; build it from a non-empty cloud")
+    levels = opts.levels()
+    t_start = time.perf_counter()
+    lvls = [target_map.level(r, opts.min_points_per_voxel, opts.eigenvalue_ratio) for r in levels]
+    t_levels = time.perf_counter()
+    if lvls[-1].num_gaussians == 0:
+        raise RegistrationError(
+            f"the target map has no voxel with {lvls[-1].min_points_per_voxel}+ points at "
+            f"{levels[-1]:g} m; use a larger resolution or a denser target")
+
+    T = T0
+    per_level: dict[str, int] = {}
+    total_its = 0
+    failure = ""
+    step_conv = False
+    hit_cap = False
+    with _Threads(opts.num_threads):
+        for li, (r, lvl) in enumerate(zip(levels, lvls)):
+            final = li == len(levels) - 1
+            if lvl.num_gaussians == 0:
+                per_level[f"{r:g}"] = 0
+                continue
+            s = src if final else _subsample(src, opts.coarse_max_points)
+            ev = _Evaluator(s, lvl, opts.neighbor_search, opts.outlier_ratio)
+            f = 1.0 if final else opts.coarse_epsilon_factor * r / opts.resolution
+            max_step = opts.max_step if opts.max_step is not None else r
+            T, its, conv, why = _optimise_level(ev, T, opts, opts.transformation_epsilon * f,
+                                                opts.rotation_epsilon * f, max_step)
+            per_level[f"{r:g}"] = its
+            total_its += its
+            if final:
+                step_conv = conv
+                hit_cap = not conv and not why and its >= opts.max_iterations
+                failure = why
+        # final figures at the final level, all source points
+        ev = _Evaluator(src, lvls[-1], opts.neighbor_search, opts.outlier_ratio)
+        score, g, H, nb = ev.derivatives(T)
+        _, nvtl_sum, nb2, sq_sum, lever2 = ev.metrics(T)
+    t_end = time.perf_counter()
+
+    n = len(src)
+    d1 = ev.d1
+    tp = score / n
+    nvtl = nvtl_sum / nb2 if nb2 else 0.0
+    fitness = sq_sum / nb2 if nb2 else float("inf")
+    inlier = nb2 / n
+    nvtl_ratio = nvtl / -d1
+    Hf = -0.5 * (H + H.T)
+    lam, V = np.linalg.eigh(Hf)
+    top = max(float(np.max(np.abs(lam))), 1e-300)
+    cov = V @ np.diag(1.0 / np.maximum(lam, 1e-9 * top)) @ V.T
+    L = math.sqrt(lever2 / nb2) if nb2 else 1.0
+    D = np.diag([1.0, 1.0, 1.0, 1.0 / L, 1.0 / L, 1.0 / L])
+    lam_n, V_n = np.linalg.eigh(D @ Hf @ D)
+    top_n = max(float(lam_n[-1]), 1e-300)
+    degeneracy = float(max(lam_n[0], 0.0) / top_n)
+    direction = D @ V_n[:, 0]
+    direction /= max(np.linalg.norm(direction), 1e-300)
+    k = int(np.argmax(np.abs(direction)))
+    if direction[k] < 0:
+        direction = -direction  # deterministic sign
+    degenerate = degeneracy < opts.degeneracy_ratio
+
+    reason = ""
+    if nb2 == 0:
+        reason = "no overlap: no source point lies near a map voxel at the final pose"
+    elif failure:
+        reason = failure
+    elif hit_cap:
+        reason = (f"hit max_iterations ({opts.max_iterations}) at {levels[-1]:g} m before the "
+                  f"Newton step fell below {opts.transformation_epsilon:g} m / "
+                  f"{opts.rotation_epsilon:g} rad")
+    elif inlier < opts.min_overlap:
+        reason = (f"little overlap: only {100 * inlier:.1f}% of source points lie near a map "
+                  f"voxel (min_overlap {100 * opts.min_overlap:.0f}%); the initial guess is "
+                  f"probably far off")
+    elif nvtl_ratio < opts.min_nvtl_ratio:
+        reason = (f"implausible fit: NVTL {nvtl:.3f} is {nvtl_ratio:.2f} of its maximum "
+                  f"(min_nvtl_ratio {opts.min_nvtl_ratio}); probably a wrong local optimum")
+    converged = step_conv and reason == ""
+    return RegistrationResult(
+        T_target_source=T, converged=converged, iterations=total_its, fitness=float(fitness),
+        transform_probability=float(tp), nvtl=float(nvtl), covariance=cov, hessian=H,
+        degenerate=bool(degenerate), degenerate_direction=direction, reason=reason,
+        timings_ms={"align_ms": (t_end - t_levels) * 1e3, "levels_ms": (t_levels - t_start) * 1e3},
+        step_converged=bool(step_conv), hit_max_iterations=bool(hit_cap),
+        inlier_ratio=float(inlier), nvtl_ratio=float(nvtl_ratio), degeneracy=degeneracy,
+        iterations_per_level=per_level, resolution=float(levels[-1]),
+        neighbor_search=opts.neighbor_search, num_source_points=n)
+
+
+def score_pose(source_xyz: np.ndarray, target_map: NdtMap, T_target_source: np.ndarray,
+               resolution: float | None = None, neighbor_search: str = "DIRECT7",
+               outlier_ratio: float = 0.55) -> tuple[float, float]:
+    """``(transform_probability, nvtl)`` of one pose, no optimisation (one kernel pass).
+
+    ``resolution`` defaults to the map's finest; see the module docstring for definitions."""
+    if neighbor_search not in NEIGHBOR_SEARCHES:
+        raise UsageError(f"neighbor_search must be one of {', '.join(NEIGHBOR_SEARCHES)}")
+    src = _check_points(source_xyz, "source cloud")
+    if len(src) == 0:
+        raise RegistrationError("the source cloud is empty")
+    T = _check_init(T_target_source)
+    r = target_map.resolutions[0] if resolution is None else float(resolution)
+    ev = _Evaluator(src, target_map.level(r), neighbor_search, outlier_ratio)
+    score, nvtl_sum, nb, _, _ = ev.metrics(T)
+    return float(score / len(src)), float(nvtl_sum / nb) if nb else 0.0

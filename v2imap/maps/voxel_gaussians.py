@@ -1,0 +1,164 @@
+"""Voxel Gaussians of one NDT resolution: running sums per voxel, a hash table for lookup, and
+the regularised Gaussians (mean, inverse covariance) the score kernels read.
+
+Each voxel keeps ``n``, ``Σ(x - o)`` and ``Σ(x - o)(x - o)^T`` with ``o`` the voxel's corner,
+so points can be added at any time (the map builder adds scans) and only the touched voxels'
+Gaussians are recomputed; sums relative to the corner keep far-from-origin maps exact.
+Coarser levels whose edge is an integer multiple of a finer one are derived from the finer
+sums exactly (``VoxelLevel.coarsened``), which is how one map serves coarse-to-fine NDT.
+
+Gaussian model (PCL's, see ``../shared/anchors/registration/NDT_NOTES.md`` §1):
+unbiased covariance ``(Σxx^T - n μμ^T)/(n-1)``; voxels with fewer than
+``min_points_per_voxel`` points have none; eigenvalues below ``eigenvalue_ratio · λ_max`` are
+raised to it. One deliberate difference: PCL drops a voxel whose smallest eigenvalue is
+slightly negative from round-off (an exactly planar patch); we clamp it like any other small
+eigenvalue, so noise-free planes keep their Gaussians.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _kernels as K
+
+__all__ = ["VoxelLevel", "pack_ijk_limit"]
+
+pack_ijk_limit = 1 << 20
+
+
+class VoxelLevel:
+    """Voxel Gaussians at one resolution (edge length in metres)."""
+
+    def __init__(self, resolution: float, *, min_points_per_voxel: int = 6,
+                 eigenvalue_ratio: float = 0.01) -> None:
+        self.resolution = float(resolution)
+        self.min_points_per_voxel = int(min_points_per_voxel)
+        self.eigenvalue_ratio = float(eigenvalue_ratio)
+        self.n_voxels = 0
+        cap = 16
+        self.ijk = np.zeros((cap, 3), dtype=np.int64)
+        self.count = np.zeros(cap, dtype=np.int64)
+        self.sum = np.zeros((cap, 3))
+        self.sxx = np.zeros((cap, 6))
+        self.means = np.zeros((cap, 3))
+        self.icov = np.zeros((cap, 6))
+        self.valid = np.zeros(cap, dtype=np.uint8)
+        self.table_keys = np.full(64, -1, dtype=np.int64)
+        self.table_vals = np.full(64, -1, dtype=np.int32)
+
+    # -- growth -------------------------------------------------------------------------
+    def _reserve(self, n_new: int) -> None:
+        need = self.n_voxels + n_new
+        cap = self.ijk.shape[0]
+        if need > cap:
+            new_cap = max(need, 2 * cap)
+            for name in ("ijk", "count", "sum", "sxx", "means", "icov", "valid"):
+                old = getattr(self, name)
+                arr = np.zeros((new_cap,) + old.shape[1:], dtype=old.dtype)
+                arr[: self.n_voxels] = old[: self.n_voxels]
+                setattr(self, name, arr)
+        if 2 * need > self.table_keys.shape[0]:
+            size = self.table_keys.shape[0]
+            while 2 * need > size:
+                size *= 2
+            self.table_keys, self.table_vals = K.rehash(self.ijk, self.n_voxels, size)
+
+    # -- adding data --------------------------------------------------------------------
+    def add_points(self, points_xyz: np.ndarray) -> np.ndarray:
+        """Accumulate points (N,3 finite float64); returns the ids of the voxels touched."""
+        r = self.resolution
+        ijk = np.floor(points_xyz / r).astype(np.int64)
+        if len(ijk) and (ijk.min() < -pack_ijk_limit or ijk.max() >= pack_ijk_limit):
+            from ..errors import InputError
+
+            raise InputError(f"points lie more than {pack_ijk_limit * r:.0f} m from the origin "
+                             f"at resolution {r} m; shift the cloud nearer to the origin")
+        uniq, inv = np.unique(ijk, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        rel = points_xyz - ijk * r  # relative to each point's voxel corner: small numbers
+        n = np.bincount(inv, minlength=len(uniq)).astype(np.int64)
+        s = np.stack([np.bincount(inv, rel[:, a], len(uniq)) for a in range(3)], axis=1)
+        pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+        sxx = np.stack([np.bincount(inv, rel[:, a] * rel[:, b], len(uniq)) for a, b in pairs],
+                       axis=1)
+        return self._add_sums(uniq, n, s, sxx)
+
+    def _add_sums(self, ijk: np.ndarray, n: np.ndarray, s: np.ndarray, sxx: np.ndarray) -> np.ndarray:
+        self._reserve(len(ijk))
+        ids, next_id = K.insert_voxels(self.table_keys, self.table_vals,
+                                       np.ascontiguousarray(ijk), self.n_voxels)
+        fresh = ids >= self.n_voxels
+        self.ijk[ids[fresh]] = ijk[fresh]
+        self.n_voxels = int(next_id)
+        self.count[ids] += n
+        self.sum[ids] += s
+        self.sxx[ids] += sxx
+        self._update_gaussians(ids)
+        return ids
+
+    def _update_gaussians(self, ids: np.ndarray) -> None:
+        n = self.count[ids].astype(float)
+        s = self.sum[ids]
+        q = self.sxx[ids]
+        ok = n >= max(self.min_points_per_voxel, 3)
+        self.valid[ids] = 0
+        if not ok.any():
+            return
+        ids, n, s, q = ids[ok], n[ok], s[ok], q[ok]
+        mu = s / n[:, None]
+        S = np.empty((len(ids), 3, 3))
+        idx = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+        for c, (a, b) in enumerate(idx):
+            S[:, a, b] = S[:, b, a] = (q[:, c] - n * mu[:, a] * mu[:, b]) / (n - 1.0)
+        lam, vec = np.linalg.eigh(S)
+        lmax = lam[:, 2]
+        good = np.isfinite(lmax) & (lmax > 0)
+        lam = np.maximum(lam, self.eigenvalue_ratio * lmax[:, None])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            C = np.einsum("nij,nj,nkj->nik", vec, 1.0 / lam, vec)
+        ids, mu, C = ids[good], mu[good], C[good]
+        self.means[ids] = mu + self.ijk[ids] * self.resolution
+        self.icov[ids] = np.stack([C[:, a, b] for a, b in idx], axis=1)
+        self.valid[ids] = 1
+
+    # -- derived levels -----------------------------------------------------------------
+    def coarsened(self, factor: int, *, min_points_per_voxel: int | None = None,
+                  eigenvalue_ratio: float | None = None) -> VoxelLevel:
+        """The level with voxels ``factor`` times larger, from these sums (exact); factor 1
+        with other regularisation settings re-derives the Gaussians of the same voxels."""
+        out = VoxelLevel(
+            self.resolution * factor,
+            min_points_per_voxel=(self.min_points_per_voxel if min_points_per_voxel is None
+                                  else min_points_per_voxel),
+            eigenvalue_ratio=self.eigenvalue_ratio if eigenvalue_ratio is None else eigenvalue_ratio)
+        nv = self.n_voxels
+        if nv == 0:
+            return out
+        ijk = self.ijk[:nv]
+        cijk = np.floor_divide(ijk, factor)
+        uniq, inv = np.unique(cijk, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        d = (ijk - cijk * factor) * self.resolution  # fine corner relative to coarse corner
+        n = self.count[:nv].astype(float)
+        s = self.sum[:nv]
+        q = self.sxx[:nv]
+        s2 = s + n[:, None] * d
+        pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+        q2 = np.stack([q[:, c] + s[:, a] * d[:, b] + d[:, a] * s[:, b] + n * d[:, a] * d[:, b]
+                       for c, (a, b) in enumerate(pairs)], axis=1)
+        m = len(uniq)
+        cn = np.bincount(inv, n, m).round().astype(np.int64)
+        cs = np.stack([np.bincount(inv, s2[:, a], m) for a in range(3)], axis=1)
+        cq = np.stack([np.bincount(inv, q2[:, c], m) for c in range(6)], axis=1)
+        out._add_sums(uniq, cn, cs, cq)
+        return out
+
+    @property
+    def num_gaussians(self) -> int:
+        return int(self.valid[: self.n_voxels].sum())
+
+    def kernel_args(self) -> tuple:
+        """The arrays the score kernels take, in their order."""
+        nv = max(self.n_voxels, 1)
+        return (self.table_keys, self.table_vals, self.means[:nv], self.icov[:nv],
+                self.valid[:nv])

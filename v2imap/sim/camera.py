@@ -1,0 +1,164 @@
+"""Camera rendering by ray casting: a pixel's ray leaves the optical centre through the
+*undistorted* position of that pixel, so the image carries the camera model's distortion
+exactly. Lambert shading under a sun and sky, textures from each mesh's ``color_fn``, and
+adaptive anti-aliasing (edge pixels are re-rendered with ``aa``×``aa`` sub-samples) so edges
+are area-averaged and a corner finder locates them to a small fraction of a pixel.
+
+Convention: pixel (u, v) has its centre at integer coordinates (OpenCV's convention); the image
+is RGB, uint8, (height, width, 3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from ..calib.model import CameraModel
+from .raycast import RayCaster
+from .scene import Scene
+
+__all__ = ["RenderOptions", "Render", "render_image", "pixel_rays", "undistort_pixels"]
+
+
+@dataclass(frozen=True)
+class RenderOptions:
+    """``aa``: sub-samples per axis on edge pixels (1 disables anti-aliasing);
+    ``edge_threshold``: colour step (0–1) that marks an edge pixel; ``noise_sigma``: sensor
+    noise in grey levels; ``sun_dir``: direction *towards* the sun in the world frame."""
+
+    aa: int = 4
+    edge_threshold: float = 0.02
+    noise_sigma: float = 1.0
+    ambient: float = 0.45
+    diffuse: float = 0.65
+    sun_dir: tuple[float, float, float] = (0.35, -0.45, 0.82)
+    max_range: float = 300.0
+
+
+@dataclass
+class Render:
+    """The image plus, per pixel, the index of the mesh seen at the pixel centre (-1: sky)
+    and its depth along the ray (inf: sky)."""
+
+    image: np.ndarray
+    mesh_index: np.ndarray
+    depth: np.ndarray
+
+
+def undistort_pixels(camera: CameraModel, pixels_uv: np.ndarray) -> np.ndarray:
+    """Normalised image coordinates (N,2) (z = 1 plane) of distorted pixel positions, by
+    Newton iteration on the camera model's own forward distortion (so rendering and
+    :meth:`CameraModel.project` agree to ~1e-9 px)."""
+    uv = np.asarray(pixels_uv, dtype=np.float64).reshape(-1, 2)
+    K = camera.K
+    yd = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    xd = (uv[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+    if camera.model == "pinhole" or not np.any(camera.dist):
+        return np.stack([xd, yd], axis=1)
+    x, y = xd.copy(), yd.copy()
+    eps = 1e-6
+    for _ in range(12):
+        fx, fy = camera._distort(x, y)
+        rx, ry = fx - xd, fy - yd
+        # numeric 2x2 Jacobian of the distortion
+        ax, ay = camera._distort(x + eps, y)
+        bx, by = camera._distort(x, y + eps)
+        j11, j21 = (ax - fx) / eps, (ay - fy) / eps
+        j12, j22 = (bx - fx) / eps, (by - fy) / eps
+        det = j11 * j22 - j12 * j21
+        det = np.where(np.abs(det) < 1e-12, 1e-12, det)
+        dx = (j22 * rx - j12 * ry) / det
+        dy = (-j21 * rx + j11 * ry) / det
+        x -= dx
+        y -= dy
+        if float(np.max(np.abs(dx)) + np.max(np.abs(dy))) < 1e-13:
+            break
+    return np.stack([x, y], axis=1)
+
+
+@lru_cache(maxsize=8)
+def _grid_dirs(key: tuple) -> np.ndarray:
+    K, dist, width, height, model = key
+    cam = CameraModel(np.array(K).reshape(3, 3), np.array(dist), width, height, model)
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    return _dirs(cam, np.stack([u.ravel(), v.ravel()], axis=1))
+
+
+def _dirs(camera: CameraModel, uv: np.ndarray) -> np.ndarray:
+    xy = undistort_pixels(camera, uv)
+    d = np.column_stack([xy, np.ones(len(xy))])
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def pixel_rays(camera: CameraModel, pixels_uv: np.ndarray | None = None) -> np.ndarray:
+    """Unit ray directions in the camera frame (z forward) through pixel positions, or through
+    every pixel centre (row-major, (H*W,3)) when ``pixels_uv`` is None (cached)."""
+    if pixels_uv is None:
+        key = (tuple(camera.K.ravel()), tuple(camera.dist.ravel()), int(camera.width),
+               int(camera.height), camera.model)
+        return _grid_dirs(key)
+    return _dirs(camera, pixels_uv)
+
+
+def _shade(caster: RayCaster, origin: np.ndarray, d_world: np.ndarray,
+           opts: RenderOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    hits = caster.cast(origin, d_world, max_range=opts.max_range)
+    albedo, _ = caster.shade_inputs(hits)
+    sun = np.asarray(opts.sun_dir, dtype=np.float64)
+    sun /= np.linalg.norm(sun)
+    n = hits.normal
+    # face the normal towards the camera: meshes need no consistent winding
+    flip = np.einsum("ij,ij->i", n, d_world) > 0
+    n = np.where(flip[:, None], -n, n)
+    lambert = np.clip(n @ sun, 0.0, 1.0)
+    light = opts.ambient + opts.diffuse * lambert
+    rgb = albedo * light[:, None]
+    miss = ~hits.hit
+    if np.any(miss):
+        up = np.clip(d_world[miss, 2], -1.0, 1.0)
+        sky = np.array([0.62, 0.74, 0.9]) * (0.8 + 0.2 * up[:, None]) + np.array([0.1, 0.08, 0.05]) * (1 - np.abs(up[:, None]))
+        rgb[miss] = sky
+    return np.clip(rgb, 0.0, 1.0), hits.mesh_index, hits.t
+
+
+def render_image(scene: Scene | RayCaster, camera: CameraModel, T_world_camera: np.ndarray, *,
+                 options: RenderOptions | None = None,
+                 rng: np.random.Generator | None = None) -> Render:
+    """Render what ``camera`` at ``T_world_camera`` (optical frame: x right, y down, z forward)
+    sees of ``scene``. Sensor noise needs ``rng`` (none without it)."""
+    opts = options or RenderOptions()
+    caster = scene if isinstance(scene, RayCaster) else scene.caster()
+    W, H = int(camera.width), int(camera.height)
+    R, t = np.asarray(T_world_camera)[:3, :3], np.asarray(T_world_camera)[:3, 3]
+    d_cam = pixel_rays(camera)
+    rgb, mesh_index, depth = _shade(caster, t, d_cam @ R.T, opts)
+    img = rgb.reshape(H, W, 3)
+    ids = mesh_index.reshape(H, W)
+    if opts.aa > 1:
+        edge = np.zeros((H, W), dtype=bool)
+        for axis in (0, 1):
+            dc = np.abs(np.diff(img, axis=axis)).max(axis=2) > opts.edge_threshold
+            di = np.diff(ids, axis=axis) != 0
+            e = dc | di
+            if axis == 0:
+                edge[1:] |= e
+                edge[:-1] |= e
+            else:
+                edge[:, 1:] |= e
+                edge[:, :-1] |= e
+        vv, uu = np.nonzero(edge)
+        if len(vv):
+            s = opts.aa
+            off = (np.arange(s) + 0.5) / s - 0.5
+            ou, ov = np.meshgrid(off, off)
+            ou, ov = ou.ravel(), ov.ravel()
+            uv = np.stack([(uu[:, None] + ou[None]).ravel(), (vv[:, None] + ov[None]).ravel()], axis=1)
+            sub, _, _ = _shade(caster, t, pixel_rays(camera, uv) @ R.T, opts)
+            img[vv, uu] = sub.reshape(len(vv), s * s, 3).mean(axis=1)
+    out = img * 255.0
+    if rng is not None and opts.noise_sigma > 0:
+        out = out + rng.standard_normal(out.shape) * opts.noise_sigma
+    image = np.clip(np.rint(out), 0, 255).astype(np.uint8)
+    return Render(image, ids, depth.reshape(H, W))
