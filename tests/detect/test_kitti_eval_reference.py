@@ -99,7 +99,7 @@ def test_python_twin_equals_numba_kernels(shared_anchors):
     case = shared_anchors / "kitti_eval" / "cases" / "small_c01_center_noise"
     _, a = _run(case, "numba")
     _, b = _run(case, "python")
-    for (k, va), (_, vb) in zip(_values(a.results, False), _values(b.results, False)):
+    for (k, va), (_, vb) in zip(_values(a.results, False), _values(b.results, False), strict=True):
         assert va == pytest.approx(vb, abs=1e-12), k
     curve_a = a.curves["Car"]["strict"]["3d"]["moderate"]["precision"]
     curve_b = b.curves["Car"]["strict"]["3d"]["moderate"]["precision"]

@@ -6,8 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from v2imap.detect.kitti_eval import (DIFFICULTIES, KittiEvalOptions, evaluate_kitti, get_thresholds,
-                                      max_ap)
+from v2imap.detect.kitti_eval import (
+    DIFFICULTIES,
+    KittiEvalOptions,
+    evaluate_kitti,
+    get_thresholds,
+    max_ap,
+)
 from v2imap.io.kitti_labels import list_label_frames, parse_label_text, read_label_folder
 
 CAR = "Car 0.00 0 {alpha:.4f} {x1} {y1} {x2} {y2} 1.50 1.60 4.00 {x:.3f} 1.50 {z:.3f} 0.0000"

@@ -237,10 +237,13 @@ def test_corridor_is_flagged_degenerate_along_its_axis():
     m = NdtMap.build(corridor(rng), 1.0)
     src = corridor(rng, 6000)
     r = ndt_align(src, m, init_T_target_source=T_from_xyzrpy(0.0, 0.1, 0.0, 0, 0, 0.01))
-    assert r.degenerate
-    assert abs(r.degenerate_direction[0]) > 0.9  # x translation
-    # the observable part is still recovered
-    assert abs(r.T_target_source[1, 3]) < 0.01 and rotation_angle_deg(r.T_target_source) < 0.05
+    assert r.degenerate and r.degeneracy < 0.05
+    assert abs(r.degenerate_direction[0]) > 0.99  # x translation
+    # the observable part is still recovered; along x the pose is not moved at 1 m
+    assert abs(r.T_target_source[1, 3]) < 0.005 and rotation_angle_deg(r.T_target_source) < 0.05
+    assert r.converged or r.reason
+    # the covariance says x is the least known direction
+    assert int(np.argmax(np.diag(r.covariance)[:3])) == 0
 
 
 def test_rich_scene_is_not_degenerate(pair):

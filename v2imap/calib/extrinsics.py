@@ -63,7 +63,7 @@ class ExtrinsicOptions:
     seed: int = 0
     corner_sigma_px: float | None = None  # default: from the PnP residuals
     range_sigma: float | None = None      # default: from the LiDAR plane residuals
-    max_points_per_view: int = 400
+    max_points_per_view: int = 5000
     sigma_warn_m: float = 0.01
     sigma_warn_deg: float = 0.1
 
@@ -242,27 +242,31 @@ def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def _ransac_plane(points: np.ndarray, threshold: float, rng: np.random.Generator,
-                  iterations: int = 150) -> np.ndarray:
+                  iterations: int = 120, max_score_points: int = 1500) -> np.ndarray:
     n_pts = len(points)
-    best, best_count = None, -1
-    for _ in range(iterations):
-        s = points[rng.choice(n_pts, 3, replace=False)]
-        nrm = np.cross(s[1] - s[0], s[2] - s[0])
-        norm = np.linalg.norm(nrm)
-        if norm < 1e-9:
-            continue
-        nrm /= norm
-        inl = np.abs((points - s[0]) @ nrm) < threshold
-        cnt = int(inl.sum())
-        if cnt > best_count:
-            best, best_count = inl, cnt
-    if best is None:
+    # hypotheses are scored on a fixed subsample: the count ranks planes just as well
+    score = points if n_pts <= max_score_points else points[rng.choice(n_pts, max_score_points,
+                                                                        replace=False)]
+    samples = rng.integers(0, n_pts, size=(iterations, 3))
+    a, b, c = points[samples[:, 0]], points[samples[:, 1]], points[samples[:, 2]]
+    u, v = b - a, c - a
+    nrm = np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1], u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+                    u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], axis=1)
+    length = np.linalg.norm(nrm, axis=1)
+    good = length > 1e-9
+    if not good.any():
         return np.zeros(n_pts, dtype=bool)
+    nrm, a = nrm[good] / length[good, None], a[good]
+    d = np.einsum("ij,ij->i", nrm, a)
+    counts = (np.abs(score @ nrm.T - d) < threshold).sum(axis=0)
+    k = int(np.argmax(counts))
+    best = np.abs(points @ nrm[k] - d[k]) < threshold
     # least-squares polish, twice, on the inliers
     for _ in range(2):
-        nrm, d = _fit_plane(points[best])
-        res = points @ nrm - d
-        best = np.abs(res) < threshold
+        if best.sum() < 3:
+            break
+        n_ls, d_ls = _fit_plane(points[best])
+        best = np.abs(points @ n_ls - d_ls) < threshold
     return best
 
 
@@ -315,11 +319,8 @@ def find_board_in_scan(scan: Scan, board: BoardSpec, options: ExtrinsicOptions =
         p = pts[idx]
         centre = np.median(p, axis=0)
         ext = np.linalg.norm(p - centre, axis=1)
-        if np.percentile(ext, 90) > 2.0 * diag:
-            # a large surface (ground, wall): the board may still be part of it (held against a
-            # stand); try its biggest board-sized plane patch only if it is not huge
-            if len(idx) > 20000:
-                continue
+        if np.percentile(ext, 90) > 3.0 * diag:
+            continue          # a large surface (ground, wall), not a board on a stand
         inl = _ransac_plane(p, options.plane_threshold, rng)
         if inl.sum() < options.min_points:
             continue
@@ -385,8 +386,8 @@ def find_board_in_scan(scan: Scan, board: BoardSpec, options: ExtrinsicOptions =
 
 def _edge_points(p: np.ndarray, rings: np.ndarray, n: np.ndarray, d: float, az_step: float
                  ) -> tuple[np.ndarray, np.ndarray]:
-    """First and last point of each ring on the board, projected onto the plane and moved half
-    an azimuth step outward (the true edge lies on average half a step beyond the last hit)."""
+    """First and last point of each ring on the board, moved along their beams onto the plane and
+    half an azimuth step outward (the true edge lies on average half a step beyond the last hit)."""
     out, sig = [], []
     for r in np.unique(rings):
         q = p[rings == r]
@@ -395,7 +396,10 @@ def _edge_points(p: np.ndarray, rings: np.ndarray, n: np.ndarray, d: float, az_s
         az = np.arctan2(q[:, 1], q[:, 0])
         o = np.argsort(az)
         q = q[o]
-        q = q - np.outer(q @ n - d, n)
+        # re-intersect each beam with the fitted plane: the beam direction is exact, only the
+        # range is noisy, so this removes the range noise from the edge positions
+        b = q / np.linalg.norm(q, axis=1, keepdims=True)
+        q = b * (d / (b @ n))[:, None]
         for end, prev in ((q[0], q[1]), (q[-1], q[-2])):
             rng_ = np.linalg.norm(end)
             step_len = rng_ * az_step
@@ -470,70 +474,199 @@ def _signed_rect_distance(xy: np.ndarray, centre: np.ndarray, half: np.ndarray) 
     return outside + inside
 
 
-def _residuals(x: np.ndarray, prob: _Problem, views: np.ndarray, R0: np.ndarray, t0: np.ndarray,
-               Rb0: list[np.ndarray], tb0: list[np.ndarray]) -> np.ndarray:
-    R = _rodrigues(x[3:6]) @ R0
-    t = t0 + x[0:3]
-    half = np.array(prob.board.plate_size) / 2
-    pc = prob.board.plate_centre()[:2]
-    out = []
-    for k, v in enumerate(views):
-        cam, lid = prob.cams[v], prob.lidars[v]
-        if prob.joint:
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(N,3) vectors → (N,3,3) cross-product matrices."""
+    v = np.atleast_2d(v)
+    z = np.zeros(len(v))
+    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], -1), np.stack([v[:, 2], z, -v[:, 0]], -1),
+                     np.stack([-v[:, 1], v[:, 0], z], -1)], axis=1)
+
+
+class _Model:
+    """Residuals and their analytic Jacobian. Parameters: the extrinsic update (δt, ω) with
+    ``R = exp(ω) R0, t = t0 + δt`` and, when joint, the same for every board pose. Rotation
+    derivatives use the small-angle form (exact at ω = 0, where the solver ends up)."""
+
+    def __init__(self, prob: _Problem, views: np.ndarray, T_init: np.ndarray) -> None:
+        self.prob, self.views = prob, np.asarray(views)
+        self.R0, self.t0 = T_init[:3, :3].copy(), T_init[:3, 3].copy()
+        self.Rb0 = [prob.cams[v].T_camera_board[:3, :3].copy() for v in views]
+        self.tb0 = [prob.cams[v].T_camera_board[:3, 3].copy() for v in views]
+        self.n_par = 6 + (6 * len(views) if prob.joint else 0)
+        self._x = None
+        self._cache = None
+
+    def poses(self, x: np.ndarray):
+        R = _rodrigues(x[3:6]) @ self.R0
+        t = self.t0 + x[:3]
+        boards = []
+        for k, v in enumerate(self.views):
+            if self.prob.joint:
+                o = 6 + 6 * k
+                boards.append((_rodrigues(x[o + 3:o + 6]) @ self.Rb0[k], self.tb0[k] + x[o:o + 3]))
+            else:
+                T = self.prob.cams[v].T_camera_board
+                boards.append((T[:3, :3], T[:3, 3]))
+        return R, t, boards
+
+    def _eval(self, x: np.ndarray):
+        if self._x is not None and np.array_equal(x, self._x):
+            return self._cache
+        prob = self.prob
+        R, t, boards = self.poses(x)
+        half = np.array(prob.board.plate_size) / 2
+        pc = prob.board.plate_centre()[:2]
+        res, jac_rows = [], []
+        n_par = self.n_par
+        for k, v in enumerate(self.views):
+            cam, lid = prob.cams[v], prob.lidars[v]
+            Rb, tb = boards[k]
             o = 6 + 6 * k
-            Rb = _rodrigues(x[o + 3:o + 6]) @ Rb0[k]
-            tb = tb0[k] + x[o:o + 3]
-            Xc = cam.object_points @ Rb.T + tb
-            proj = Xc[:, :2] / Xc[:, 2:3]
-            out.append(((proj - cam.normalized) * (prob.fx / prob.sigma_px)).ravel())
-        else:
-            Rb, tb = cam.T_camera_board[:3, :3], cam.T_camera_board[:3, 3]
-        nb = Rb[:, 2]
-        pts = prob.points[v] @ R.T + t
-        out.append(((pts - tb) @ nb) / prob.sigma_range)
-        if prob.use_edges and len(lid.edge_points):
-            e = lid.edge_points @ R.T + t
-            local = (e - tb) @ Rb
-            sd = _signed_rect_distance(local[:, :2], pc, half)
-            sig = np.sqrt(lid.edge_sigma**2 + prob.sigma_range**2)
-            out.append(sd / sig)
-    return np.concatenate(out)
+            if prob.joint:
+                Xo = cam.object_points @ Rb.T
+                Xc = Xo + tb
+                z = Xc[:, 2]
+                proj = Xc[:, :2] / z[:, None]
+                w = prob.fx / prob.sigma_px
+                res.append(((proj - cam.normalized) * w).ravel())
+                # d proj / d Xc (N,2,3)
+                dP = np.zeros((len(z), 2, 3))
+                dP[:, 0, 0] = 1 / z
+                dP[:, 1, 1] = 1 / z
+                dP[:, 0, 2] = -Xc[:, 0] / z**2
+                dP[:, 1, 2] = -Xc[:, 1] / z**2
+                J = np.zeros((len(z) * 2, n_par))
+                J[:, o:o + 3] = (dP * w).reshape(-1, 3)
+                J[:, o + 3:o + 6] = (np.einsum("nij,njk->nik", dP, -_skew(Xo)) * w).reshape(-1, 3)
+                jac_rows.append(J)
+            nb = Rb[:, 2]
+            Rp = prob.points[v] @ R.T
+            q = Rp + t
+            wq = q - tb
+            res.append((wq @ nb) / prob.sigma_range)
+            J = np.zeros((len(q), n_par))
+            J[:, 0:3] = nb / prob.sigma_range
+            J[:, 3:6] = np.cross(Rp, nb) / prob.sigma_range
+            if prob.joint:
+                J[:, o:o + 3] = -nb / prob.sigma_range
+                J[:, o + 3:o + 6] = np.cross(nb, wq) / prob.sigma_range
+            jac_rows.append(J)
+            if prob.use_edges and len(lid.edge_points):
+                Re = lid.edge_points @ R.T
+                we = Re + t - tb
+                local = we @ Rb
+                xy = local[:, :2] - pc
+                ax, ay = np.abs(xy[:, 0]), np.abs(xy[:, 1])
+                dx, dy = ax - half[0], ay - half[1]
+                sx, sy = np.sign(xy[:, 0]), np.sign(xy[:, 1])
+                outside = np.hypot(np.maximum(dx, 0), np.maximum(dy, 0))
+                inside = np.minimum(np.maximum(dx, dy), 0)
+                sd = outside + inside
+                g = np.zeros((len(xy), 2))
+                out_m = outside > 1e-12
+                g[out_m, 0] = np.maximum(dx[out_m], 0) / outside[out_m] * sx[out_m]
+                g[out_m, 1] = np.maximum(dy[out_m], 0) / outside[out_m] * sy[out_m]
+                in_m = ~out_m
+                use_x = in_m & (dx >= dy)
+                use_y = in_m & (dx < dy)
+                g[use_x, 0] = sx[use_x]
+                g[use_y, 1] = sy[use_y]
+                sig = np.sqrt(lid.edge_sigma**2 + prob.sigma_range**2)
+                res.append(sd / sig)
+                # d local = Rbᵀ (dt − [Re]× ω − dtb + [we]× ωb)
+                G = (g @ Rb[:, :2].T) / sig[:, None]          # (M,3): gradient w.r.t. camera-frame vector
+                J = np.zeros((len(xy), n_par))
+                J[:, 0:3] = G
+                J[:, 3:6] = np.einsum("mi,mij->mj", G, -_skew(Re))
+                if prob.joint:
+                    J[:, o:o + 3] = -G
+                    J[:, o + 3:o + 6] = np.einsum("mi,mij->mj", G, _skew(we))
+                jac_rows.append(J)
+        self._x = x.copy()
+        self._cache = (np.concatenate(res), np.vstack(jac_rows))
+        return self._cache
+
+    def fun(self, x: np.ndarray) -> np.ndarray:
+        return self._eval(x)[0]
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        return self._eval(x)[1]
+
+
+def _robust_weights(r: np.ndarray, loss: str, scale: float) -> tuple[np.ndarray, float]:
+    """IRLS weights and total cost of the robust loss (scipy's soft_l1 / huber definitions)."""
+    z = (r / scale) ** 2
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1.0 + z), float(np.sum(2.0 * (np.sqrt(1.0 + z) - 1.0)) * scale**2)
+    if loss == "huber":
+        w = np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1e-300)))
+        rho = np.where(z <= 1.0, z, 2.0 * np.sqrt(z) - 1.0)
+        return w, float(np.sum(rho) * scale**2)
+    return np.ones_like(r), float(np.sum(r**2))
+
+
+def _levenberg_marquardt(model: _Model, loss: str, scale: float, max_iter: int = 60):
+    """Iteratively re-weighted Levenberg–Marquardt on the normal equations (small, dense):
+    deterministic and far cheaper than an SVD of the full Jacobian per step."""
+    x = np.zeros(model.n_par)
+    r, J = model._eval(x)
+    w, cost = _robust_weights(r, loss, scale)
+    lam = 1e-3
+    it = 0
+    for it in range(1, max_iter + 1):
+        Jw = J * w[:, None]
+        H = J.T @ Jw
+        g = Jw.T @ r
+        diag = np.diag(H).copy()
+        diag[diag <= 0] = 1.0
+        improved = False
+        for _ in range(12):
+            try:
+                dx = -np.linalg.solve(H + lam * np.diag(diag), g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            r_new, J_new = model._eval(x + dx)
+            w_new, cost_new = _robust_weights(r_new, loss, scale)
+            if cost_new <= cost:
+                rel = (cost - cost_new) / max(cost, 1e-300)
+                x, r, J, w, cost = x + dx, r_new, J_new, w_new, cost_new
+                lam = max(lam / 3.0, 1e-9)
+                improved = True
+                break
+            lam *= 4.0
+        if not improved or rel < 1e-12 or np.max(np.abs(dx)) < 1e-11:
+            break
+    return x, cost, it
 
 
 def _solve(prob: _Problem, views: np.ndarray, T_init: np.ndarray, loss: str, loss_scale: float,
-           want_cov: bool = False):
-    from scipy.optimize import least_squares
+           want_cov: bool = False, joint: bool | None = None):
+    if joint is not None and joint != prob.joint:
+        from dataclasses import replace
 
-    R0, t0 = T_init[:3, :3].copy(), T_init[:3, 3].copy()
-    Rb0 = [prob.cams[v].T_camera_board[:3, :3].copy() for v in views]
-    tb0 = [prob.cams[v].T_camera_board[:3, 3].copy() for v in views]
-    n_par = 6 + (6 * len(views) if prob.joint else 0)
-    x0 = np.zeros(n_par)
-    res = least_squares(_residuals, x0, args=(prob, views, R0, t0, Rb0, tb0), method="trf",
-                        loss=loss, f_scale=loss_scale, x_scale=1.0, max_nfev=200,
-                        xtol=1e-12, ftol=1e-12, gtol=1e-12)
-    x = res.x
-    T = make_T(_rodrigues(x[3:6]) @ R0, t0 + x[:3])
-    boards = []
-    for k, _v in enumerate(views):
-        if prob.joint:
-            o = 6 + 6 * k
-            boards.append(make_T(_rodrigues(x[o + 3:o + 6]) @ Rb0[k], tb0[k] + x[o:o + 3]))
-        else:
-            boards.append(prob.cams[views[k]].T_camera_board)
+        prob = replace(prob, joint=joint)
+    model = _Model(prob, views, T_init)
+    x, cost, iterations = _levenberg_marquardt(model, loss, loss_scale)
+    R, t, boards = model.poses(x)
+    T = make_T(R, t)
+    boards_T = [make_T(Rb, tb) for Rb, tb in boards]
     cov = None
     if want_cov:
-        J = res.jac
-        # robust loss: the Jacobian least_squares returns is already scaled by the loss weights
-        dof = max(len(res.fun) - n_par, 1)
-        chi2 = float(np.sum(res.fun**2)) / dof
+        # covariance at the solution, re-linearised there (ω = 0 makes the Jacobian exact)
+        model2 = _Model(prob, views, T)
+        for k, (Rb, tb) in enumerate(boards):
+            model2.Rb0[k], model2.tb0[k] = Rb, tb
+        r, J = model2._eval(np.zeros(model2.n_par))
+        wts, _ = _robust_weights(r, loss, loss_scale)
+        Jw = J * np.sqrt(wts)[:, None]
+        dof = max(len(r) - model2.n_par, 1)
+        chi2 = float(np.sum(wts * r**2)) / dof
         try:
-            info = J.T @ J
-            cov_full = np.linalg.inv(info) * max(chi2, 1.0)
-            cov = cov_full[:6, :6]
+            cov = np.linalg.inv(Jw.T @ Jw)[:6, :6] * max(chi2, 1.0)
         except np.linalg.LinAlgError:
             cov = np.full((6, 6), np.nan)
-    return T, boards, cov, res
+    return T, boards_T, cov, {"cost": cost, "iterations": iterations}
 
 
 def _edge_px_errors(camera: CameraModel, T_camera_lidar: np.ndarray, T_camera_board: np.ndarray,
@@ -687,7 +820,7 @@ def calibrate_extrinsic(views: list[ExtrinsicView], camera: CameraModel, board: 
                     options.joint, pts)
     all_v = np.arange(len(names))
     # two passes: the first from the closed form is plane-dominated; the second starts closer
-    T1, _, _, _ = _solve(prob, all_v, T0, options.loss, options.loss_scale)
+    T1, _, _, _ = _solve(prob, all_v, T0, options.loss, options.loss_scale, joint=False)
     T, boards, cov, res = _solve(prob, all_v, T1, options.loss, options.loss_scale, want_cov=True)
     sigma_jac = np.sqrt(np.clip(np.diag(cov), 0, None)) if cov is not None else np.full(6, np.nan)
     # bootstrap over views
@@ -700,7 +833,8 @@ def calibrate_extrinsic(views: list[ExtrinsicView], camera: CameraModel, board: 
                 continue
             if np.linalg.svd(n_c[sample], compute_uv=False)[1] < 0.05:
                 continue
-            Tb, _, _, _ = _solve(prob, sample, T, options.loss, options.loss_scale)
+            # board poses from PnP alone (6 unknowns): keeps the camera-side noise in the spread
+            Tb, _, _, _ = _solve(prob, sample, T, options.loss, options.loss_scale, joint=False)
             dR = Tb[:3, :3] @ T[:3, :3].T
             boot.append(np.concatenate([Tb[:3, 3] - T[:3, 3], Rotation.from_matrix(dR).as_rotvec()]))
     sigma_boot = np.std(np.array(boot), axis=0, ddof=1) if len(boot) >= 5 else np.full(6, np.nan)
@@ -734,7 +868,7 @@ def calibrate_extrinsic(views: list[ExtrinsicView], camera: CameraModel, board: 
             rest = np.delete(all_v, k)
             if np.linalg.svd(n_c[rest], compute_uv=False)[1] / np.linalg.svd(n_c[rest], compute_uv=False)[0] < 0.05:
                 continue
-            Tk, _, _, _ = _solve(prob, rest, T, options.loss, options.loss_scale)
+            Tk, _, _, _ = _solve(prob, rest, T, options.loss, options.loss_scale, joint=False)
             e_px = _edge_px_errors(camera, Tk, cams[k].T_camera_board, board, lids[k].edge_points)
             p_c = lids[k].points @ Tk[:3, :3].T + Tk[:3, 3]
             p2p = (p_c - cams[k].T_camera_board[:3, 3]) @ cams[k].T_camera_board[:3, 2]
@@ -763,7 +897,7 @@ def calibrate_extrinsic(views: list[ExtrinsicView], camera: CameraModel, board: 
         "closed_form_delta_deg": float(np.degrees(np.linalg.norm(
             Rotation.from_matrix(T0[:3, :3] @ T[:3, :3].T).as_rotvec()))),
         "closed_form_delta_m": float(np.linalg.norm(T0[:3, 3] - T[:3, 3])),
-        "optimizer_status": int(res.status),
+        "optimizer_iterations": int(res["iterations"]),
         "convention": "T_camera_lidar maps LiDAR points into the camera optical frame "
                       "(x right, y down, z forward); sigma axes are camera axes",
     }

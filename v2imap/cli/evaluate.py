@@ -26,10 +26,15 @@ __all__ = ["command"]
               help="dair: a second prediction folder (e.g. vehicle only) evaluated alongside.")
 @click.option("--roadside", type=click.Path(), default=None,
               help="dair: the roadside detections sent, for the transmission cost (bytes/frame).")
+@click.option("--range", "range_filter", type=click.Choice(["dair", "all"]), default="dair",
+              show_default=True, help="dair: keep boxes in DAIR-V2X's box (x 0..100, |y| <= 39.68, "
+                                      "z -3..1 m) or everywhere (360-degree sensors).")
+@click.option("--max-distance", type=float, default=None, metavar="M",
+              help="dair: also drop boxes farther than M metres (BEV) from the sensor.")
 @force_option
 def command(gt: str, pred: str, metric: str, classes: tuple[str, ...], output: str | None,
             plots: str | None, missing_pred: str, baseline: str | None, roadside: str | None,
-            force: bool) -> None:
+            range_filter: str, max_distance: float | None, force: bool) -> None:
     """Evaluate the detections in PRED against the ground truth in GT (folders of KITTI
     label files, one per frame; the GT frame list drives the evaluation)."""
     from ..detect.evaluation import EvaluateConfig, run_evaluate
@@ -38,7 +43,8 @@ def command(gt: str, pred: str, metric: str, classes: tuple[str, ...], output: s
     names = tuple(c.strip() for item in classes for c in item.split(",") if c.strip()) or None
     config = EvaluateConfig(gt=gt, pred=pred, metric=metric, classes=names, output=output,
                             plots=plots, missing_pred=missing_pred, baseline=baseline,
-                            roadside=roadside, force=force)
+                            roadside=roadside, range_filter=range_filter,
+                            max_distance=max_distance, force=force)
     outcome = run_evaluate(config)
     title = ("KITTI AP (percent; GT = counted objects per difficulty)" if metric == "kitti"
              else "DAIR-V2X cooperative AP (percent, vehicle frame)")

@@ -2,7 +2,7 @@
 
 Each rectangle is given by its 4 corners in counter-clockwise order; the intersection of two
 convex quadrilaterals is found by Sutherland-Hodgman clipping (inclusive inside test, so
-coincident edges and identical boxes give the exact area) and measured by the shoelace
+with a 1e-9 m tolerance, so coincident edges and identical boxes give the exact area) and measured by the shoelace
 formula, all in float64.
 """
 
@@ -26,6 +26,9 @@ def _clip_area(ca: np.ndarray, cb: np.ndarray, buf_a: np.ndarray, buf_b: np.ndar
         qy = cb[(e + 1) % 4, 1]
         ex = qx - px
         ey = qy - py
+        # points within 1e-9 m of the edge line count as on it: without this tolerance a box
+        # clipped by its own copy loses vertices to rounding (the reference's P1 failure)
+        tol = 1e-9 * np.sqrt(ex * ex + ey * ey)
         m = 0
         for k in range(n):
             sx = buf_a[k, 0]
@@ -34,11 +37,11 @@ def _clip_area(ca: np.ndarray, cb: np.ndarray, buf_a: np.ndarray, buf_b: np.ndar
             ty = buf_a[(k + 1) % n, 1]
             ds = ex * (sy - py) - ey * (sx - px)
             dt = ex * (ty - py) - ey * (tx - px)
-            if ds >= 0.0:
+            if ds >= -tol:
                 buf_b[m, 0] = sx
                 buf_b[m, 1] = sy
                 m += 1
-            if (ds > 0.0 and dt < 0.0) or (ds < 0.0 and dt > 0.0):
+            if (ds > tol and dt < -tol) or (ds < -tol and dt > tol):
                 f = ds / (ds - dt)
                 buf_b[m, 0] = sx + f * (tx - sx)
                 buf_b[m, 1] = sy + f * (ty - sy)

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, UsageError
 from ..geometry import invert_T, transform_points
 from .boxes import Box3D, Detections
 
@@ -48,6 +48,8 @@ __all__ = [
     "fit_lshape",
     "classify_size",
     "detect_background",
+    "level_transform",
+    "dominant_headings",
 ]
 
 KEY_OFFSET = 1 << 20
@@ -81,6 +83,7 @@ class BackgroundOptions:
     ground_erosion_cells: int = 2    # minimum filter half-width: cells under cars take the road's height
     ground_clearance: float = 0.2    # points lower than this above the ground are ground
     max_height: float = 4.5          # points higher than this above the ground are ignored
+    tall_height: float = 3.9         # BEV cells with points higher than this are structure
     min_range: float = 2.0           # sensor-centred range crop
     max_range: float = 80.0
     cluster_cell: float = 0.3        # BEV clustering cell
@@ -89,11 +92,17 @@ class BackgroundOptions:
     min_height: float = 0.5          # smallest object height
     heading_step_deg: float = 1.0    # L-shape search step
     complete_partial: bool = True    # grow partly seen boxes to the class prior
+    free_space: bool = True          # choose among completions by the ground the scan saw
+    snap_to_roads: bool = True       # sparse clusters take the nearest road direction ...
+    snap_max_points: int = 60        # ... when they have fewer points than this
+    snap_deg: float = 30.0           # ... and the fit is within this angle of it
     static_objects: bool = True      # also report vehicle-shaped clusters of static points
     static_score_scale: float = 0.6
     score_points: float = 15.0       # score = n / (n + score_points)
     use_kernels: bool = True         # numba kernels (False: the numpy twins)
-    output_frame: str = "sensor"     # "sensor" or "map"
+    level_map: bool = True           # work in a ground-aligned frame (a map built from a tilted
+                                     # sensor's first scan is tilted)
+    output_frame: str = "sensor"     # "sensor", "map" or "level" (the ground-aligned map frame)
 
 
 # ----------------------------------------------------------------------------- voxel occupancy
@@ -144,7 +153,8 @@ class GroundGrid:
 
     @classmethod
     def from_points(cls, points_xyz: np.ndarray, cell: float, erosion_cells: int = 2,
-                    margin: float = 5.0) -> GroundGrid:
+                    margin: float = 5.0, coarse_cells: int = 5,
+                    level_tolerance: float = 0.3) -> GroundGrid:
         from scipy import ndimage
 
         pts = np.asarray(points_xyz, dtype=np.float64)
@@ -157,6 +167,11 @@ class GroundGrid:
         iy = ((pts[:, 1] - lo[1]) / cell).astype(np.int64)
         grid = np.full(shape, np.inf)
         np.minimum.at(grid, (iy, ix), pts[:, 2])
+        # A cell whose lowest point is well above the ground level of its surroundings saw no
+        # ground (under a queue of cars, in their shadow): the level is a low percentile of all
+        # points in a coarse cell around it, where ground returns are the majority.
+        level = _coarse_level(pts, lo, cell, shape, coarse_cells)
+        grid[grid > level + level_tolerance] = np.inf
         valid = np.isfinite(grid)
         # Cells seen only from above an object (a car roof, a canopy) have no ground point:
         # the minimum over a neighbourhood gives them the height of the road beside them.
@@ -177,6 +192,88 @@ class GroundGrid:
         return self.heights[iy, ix]
 
 
+def dominant_headings(ground: GroundGrid, min_fraction: float = 0.6) -> tuple[float, ...]:
+    """Directions of the roads (rad in [0, pi)): the curb lines of the ground grid.
+
+    Curbs are small height steps (3-30 cm per cell); the histogram of their line directions,
+    weighted by step size, peaks at the road directions. Peaks of at least ``min_fraction``
+    of the highest one are returned (an orthogonal crossing gives two)."""
+    gy, gx = np.gradient(ground.heights)
+    mag = np.hypot(gx, gy)
+    m = (mag > 0.03) & (mag < 0.3)
+    if m.sum() < 20:
+        return ()
+    ang = (np.arctan2(gy[m], gx[m]) + np.pi / 2) % np.pi
+    hist, _ = np.histogram(ang, bins=180, range=(0.0, np.pi), weights=mag[m])
+    smooth = hist + 0.5 * (np.roll(hist, 1) + np.roll(hist, -1))
+    peaks = [i for i in range(180) if smooth[i] >= smooth[i - 1] and smooth[i] >= smooth[(i + 1) % 180]
+             and smooth[i] >= min_fraction * smooth.max()]
+    return tuple(float(np.radians(i + 0.5)) for i in peaks)
+
+
+def level_transform(points_xyz: np.ndarray, cell: float = 2.0, iterations: int = 4) -> np.ndarray:
+    """``T_level_map``: the rotation (about the origin) that makes the map's ground plane
+    horizontal. The plane is fitted to the lowest point of every BEV cell, re-weighted so that
+    walls and car roofs drop out; a map that is level already gives (nearly) the identity."""
+    pts = np.asarray(points_xyz, dtype=np.float64)
+    c = np.floor(pts[:, :2] / cell).astype(np.int64)
+    key = c[:, 0] * (1 << 32) + c[:, 1]
+    order = np.lexsort((pts[:, 2], key))
+    first = order[np.r_[True, np.diff(key[order]) != 0]]
+    low = pts[first]
+    if len(low) < 10:
+        return np.eye(4)
+    w = np.ones(len(low))
+    coef = np.zeros(3)
+    for _ in range(iterations):
+        A = np.c_[low[:, 0], low[:, 1], np.ones(len(low))]
+        coef, *_ = np.linalg.lstsq(A * w[:, None], low[:, 2] * w, rcond=None)
+        r = low[:, 2] - A @ coef
+        s = 1.4826 * np.median(np.abs(r[w > 0] - np.median(r[w > 0]))) + 1e-3
+        w = (np.abs(r) < max(3 * s, 0.1)).astype(float)
+    n = np.array([-coef[0], -coef[1], 1.0])
+    n /= np.linalg.norm(n)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(n, z)
+    sin = np.linalg.norm(axis)
+    if sin < 1e-9:
+        return np.eye(4)
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec(axis / sin * np.arctan2(sin, float(n @ z))).as_matrix()
+    T = np.eye(4)
+    T[:3, :3] = R
+    return T
+
+
+def _coarse_level(pts: np.ndarray, lo: np.ndarray, cell: float, shape: tuple[int, int],
+                  coarse_cells: int, percentile: float = 10.0) -> np.ndarray:
+    """Per fine cell, the ``percentile`` height of all points of its coarse cell (holes
+    filled from the nearest coarse cell)."""
+    from scipy import ndimage
+
+    cs = cell * coarse_cells
+    cshape = (shape[0] // coarse_cells + 1, shape[1] // coarse_cells + 1)
+    cx = ((pts[:, 0] - lo[0]) / cs).astype(np.int64)
+    cy = ((pts[:, 1] - lo[1]) / cs).astype(np.int64)
+    key = cy * cshape[1] + cx
+    order = np.lexsort((pts[:, 2], key))
+    k_sorted = key[order]
+    z_sorted = pts[order, 2]
+    starts = np.flatnonzero(np.r_[True, np.diff(k_sorted) != 0])
+    counts = np.diff(np.r_[starts, len(k_sorted)])
+    pick = starts + np.floor((counts - 1) * percentile / 100.0).astype(np.int64)
+    coarse = np.full(cshape, np.nan)
+    coarse.flat[k_sorted[starts]] = z_sorted[pick]
+    bad = np.isnan(coarse)
+    if bad.any():
+        _, (ny, nx) = ndimage.distance_transform_edt(bad, return_indices=True)
+        coarse = coarse[ny, nx]
+    iy = np.arange(shape[0]) // coarse_cells
+    ix = np.arange(shape[1]) // coarse_cells
+    return coarse[np.ix_(iy, ix)]
+
+
 # ----------------------------------------------------------------------------- background model
 
 @dataclass
@@ -189,6 +286,8 @@ class BackgroundModel:
     ground: GroundGrid
     has_map: bool = True
     info: dict = field(default_factory=dict)
+    headings: tuple[float, ...] = ()   # dominant road directions (rad, mod pi), from the curbs
+    T_level_map: np.ndarray = field(default_factory=lambda: np.eye(4))  # map -> ground-aligned
 
     @classmethod
     def from_map(cls, map_points_xyz: np.ndarray, options: BackgroundOptions = BackgroundOptions()
@@ -198,12 +297,18 @@ class BackgroundModel:
         if len(pts) < 100:
             raise InputError(f"the map has {len(pts)} points, too few to be a background: "
                              "pass the map folder that build-map wrote")
+        T_level_map = level_transform(pts) if options.level_map else np.eye(4)
+        pts = transform_points(T_level_map, pts)
         origin = np.floor(pts.min(axis=0))
         keys = np.unique(voxel_keys(pts, origin, options.map_voxel))
         ground = GroundGrid.from_points(_ground_candidates(pts, options), options.ground_cell,
                                         options.ground_erosion_cells)
+        headings = dominant_headings(ground)
+        tilt = float(np.degrees(np.arccos(np.clip(T_level_map[2, 2], -1.0, 1.0))))
         return cls(origin, options.map_voxel, keys, ground, True,
-                   {"map_points": len(pts), "voxels": len(keys)})
+                   {"map_points": len(pts), "voxels": len(keys), "map_tilt_deg": round(tilt, 3),
+                    "headings_deg": [round(float(np.degrees(h)), 1) for h in headings]}, headings,
+                   T_level_map)
 
     @classmethod
     def from_scan_ground(cls, points_xyz: np.ndarray,
@@ -286,7 +391,7 @@ def bev_clusters(points_xy: np.ndarray, cell: float, reach: int = 1, *,
 # ----------------------------------------------------------------------------- box fitting
 
 def fit_lshape(points_xy: np.ndarray, step_deg: float = 1.0, d0: float = 0.01,
-               max_points: int = 400) -> tuple[float, np.ndarray, np.ndarray]:
+               max_points: int = 400, area_ratio: float = 1.1) -> tuple[float, np.ndarray, np.ndarray]:
     """Search-based rectangle fitting with the closeness criterion (Zhang et al., 2017).
 
     Returns the heading ``theta`` in [0, π/2) and the rectangle's extents along the heading
@@ -302,6 +407,13 @@ def fit_lshape(points_xy: np.ndarray, step_deg: float = 1.0, d0: float = 0.01,
     d2 = np.minimum(c2.max(axis=0) - c2, c2 - c2.min(axis=0))
     score = (1.0 / np.maximum(np.minimum(d1, d2), d0)).sum(axis=0)
     best = int(np.argmax(score))
+    # Points that fill the footprint (a roof seen from a mast) are no L: there the closeness
+    # criterion can lock onto a few edge points at a wrong heading, and the smallest
+    # enclosing rectangle is the better estimate. Take it when it is clearly smaller.
+    area = np.ptp(c1, axis=0) * np.ptp(c2, axis=0)
+    best_area = int(np.argmin(area))
+    if area[best] > area_ratio * area[best_area]:
+        best = best_area
     theta = float(thetas[best])
     e1 = np.array([np.cos(theta), np.sin(theta)])
     e2 = np.array([-np.sin(theta), np.cos(theta)])
@@ -337,8 +449,18 @@ def classify_size(length: float, width: float, height: float) -> str | None:
 
 
 def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
-                      options: BackgroundOptions) -> Box3D | None:
+                      options: BackgroundOptions, free: _FreeSpace | None = None,
+                      headings: tuple[float, ...] = ()) -> Box3D | None:
     theta, (min1, max1), (min2, max2) = fit_lshape(pts[:, :2], options.heading_step_deg)
+    if headings and len(pts) < options.snap_max_points:
+        # Few points fix no heading: take the road direction nearest the fit when close.
+        diffs = [abs(np.angle(np.exp(4j * (theta - h)))) / 4 for h in headings]
+        k = int(np.argmin(diffs))
+        if diffs[k] < np.radians(options.snap_deg):
+            theta = float(headings[k] % (np.pi / 2))
+            q1 = pts[:, :2] @ np.array([np.cos(theta), np.sin(theta)])
+            q2 = pts[:, :2] @ np.array([-np.sin(theta), np.cos(theta)])
+            min1, max1, min2, max2 = q1.min(), q1.max(), q2.min(), q2.max()
     top = float(pts[:, 2].max())
     height = top - ground_z
     if height > options.max_height - 0.25:
@@ -363,19 +485,56 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
         # A short, thin, tall object whose upper part is narrow: a rider over a bicycle, not
         # the solid front of a car (whose windscreen spans nearly its full width).
         label = "Cyclist"
+    if label == "Car" and ext1 <= 2.6 and height >= 1.3 and upper.sum() >= 2:
+        p2 = pts[:, :2] @ e2
+        if max(np.ptp(p1[upper]), np.ptp(p2[upper])) < 0.8:
+            # people: the upper body is narrow in every direction; a car's cabin is not
+            label = "Cyclist" if ext1 > 1.2 else "Pedestrian"
+    if label == "Car" and height < 1.3 and options.complete_partial:
+        # the roof was not seen (far, or hidden behind another vehicle): the prior height
+        # is a better guess than the highest visible point
+        height = CLASS_PRIORS["Car"].height
     if options.complete_partial and label in ("Car", "Van"):
         prior = CLASS_PRIORS[label]
-        if ext1 < prior.width + 0.35 and ext2 < 1.0:
-            # Only one short face is visible: that is the car's front or back, seen along
-            # its heading; the car extends away from the sensor.
-            theta += np.pi / 2
-            e1, e2 = e2, -e1
-            min1, max1, min2, max2 = min2, max2, -max1, -min1
-            ext1, ext2 = ext2, ext1
-        p1, p2 = pts[:, :2] @ e1, pts[:, :2] @ e2
-        s1, s2 = float(sensor_xy @ e1), float(sensor_xy @ e2)
-        min1, max1 = _grow(min1, max1, prior.length, s1, p1, rel, height)
-        min2, max2 = _grow(min2, max2, prior.width, s2, pts[:, :2] @ e2, rel, height)
+        front_view = ext1 < prior.width + 0.35 and ext2 < 1.0
+        # Candidate completions: both headings where the visible extents fit the class, and
+        # both growth directions per axis. The preferred one follows the heuristics (a short
+        # thin face is a front; keep real / near edges); free space decides otherwise: a box
+        # whose footprint covers ground the sensor saw is wrong (the ground under a car is
+        # in its own shadow).
+        cands = []
+        for turn in (False, True):
+            if turn:
+                t = theta + np.pi / 2
+                a1, b1, a2, b2 = min2, max2, -max1, -min1
+            else:
+                t, a1, b1, a2, b2 = theta, min1, max1, min2, max2
+            if (b1 - a1) > prior.length + 0.4 or (b2 - a2) > prior.width + 0.4:
+                continue
+            f1 = np.array([np.cos(t), np.sin(t)])
+            f2 = np.array([-np.sin(t), np.cos(t)])
+            q1, q2 = pts[:, :2] @ f1, pts[:, :2] @ f2
+            s1, s2 = float(sensor_xy @ f1), float(sensor_xy @ f2)
+            pref1 = _grow(a1, b1, prior.length, s1, q1, rel, height)
+            pref2 = _grow(a2, b2, prior.width, s2, q2, rel, height)
+            opts1 = {pref1, _flip(a1, b1, prior.length, pref1)}
+            opts2 = {pref2, _flip(a2, b2, prior.width, pref2)}
+            for g1 in opts1:
+                for g2 in opts2:
+                    penalty = 0.0 if (turn == front_view) else 0.015
+                    penalty += (0.0 if g1 == pref1 else 0.01) + (0.0 if g2 == pref2 else 0.01)
+                    cands.append((penalty, t, g1, g2, f1, f2))
+        if cands:
+            if free is not None and len(cands) > 1:
+                scored = []
+                for c in cands:
+                    penalty, t, g1, g2, f1, f2 = c
+                    centre = f1 * (g1[0] + g1[1]) / 2 + f2 * (g2[0] + g2[1]) / 2
+                    scored.append((free.fraction(centre, t, g1[1] - g1[0], g2[1] - g2[0]) + penalty, c))
+                best = min(scored, key=lambda sc: sc[0])[1]
+            else:
+                best = min(cands, key=lambda c: c[0])
+            _, theta, (min1, max1), (min2, max2), e1, e2 = best
         ext1, ext2 = max1 - min1, max2 - min2
     elif options.complete_partial and label in ("Pedestrian", "Cyclist"):
         prior = CLASS_PRIORS[label]
@@ -415,7 +574,8 @@ def _inside(box: Box3D, pts_xy: np.ndarray, margin: float) -> np.ndarray:
 
 
 def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
-                   options: BackgroundOptions) -> list[Box3D]:
+                   options: BackgroundOptions, free: _FreeSpace | None = None,
+                   headings: tuple[float, ...] = ()) -> list[Box3D]:
     """Cluster points, fit a box per cluster, and merge fragments into the box they lie in.
 
     A sparse sensor seen from above splits a car's roof into ring fragments more than a
@@ -442,7 +602,7 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
             if _inside(acc[1], cp[:, :2], 0.3).mean() > 0.5:
                 union = np.concatenate([acc[0], idx])
                 box = _box_from_cluster(pts[union], float(np.median(ground[union])), sensor_xy,
-                                        options)
+                                        options, free, headings)
                 # a fragment joins only if the union is still one plausible vehicle; else it
                 # belongs to a neighbour that the first box's completion reached into
                 if box is None or not _plausible_union(acc[1], box):
@@ -453,7 +613,8 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
                 break
         if merged or len(idx) < options.min_points:
             continue
-        box = _box_from_cluster(cp, float(np.median(ground[idx])), sensor_xy, options)
+        box = _box_from_cluster(cp, float(np.median(ground[idx])), sensor_xy, options, free,
+                                headings)
         if box is not None:
             accepted.append([idx, box])
     return [acc[1] for acc in accepted]
@@ -472,6 +633,39 @@ def _plausible_union(before: Box3D, after: Box3D) -> bool:
     # the union must not turn the box by much (mod 180 deg): fragments lie along one body
     d = abs(np.angle(np.exp(2j * (after.yaw - before.yaw)))) / 2
     return d < np.radians(20.0)
+
+
+def _flip(lo: float, hi: float, target: float, chosen: tuple[float, float]) -> tuple[float, float]:
+    """The other growth direction of :func:`_grow`."""
+    if hi - lo >= target:
+        return chosen
+    return (hi - target, hi) if chosen == (lo, lo + target) else (lo, lo + target)
+
+
+class _FreeSpace:
+    """BEV cells where the scan hit the ground: space the sensor saw to be empty."""
+
+    def __init__(self, ground_xy: np.ndarray, cell: float = 0.25):
+        self.cell = cell
+        idx = np.floor(np.asarray(ground_xy, dtype=np.float64) / cell).astype(np.int64)
+        self.keys = np.unique(idx[:, 0] * (1 << 32) + idx[:, 1])
+
+    def fraction(self, centre_xy: np.ndarray, yaw: float, length: float, width: float,
+                 margin: float = 0.3) -> float:
+        """Fraction of the box interior (shrunk by ``margin``) on seen ground cells."""
+        if len(self.keys) == 0:
+            return 0.0
+        u = np.arange(-length / 2 + margin, length / 2 - margin + 1e-9, self.cell)
+        v = np.arange(-width / 2 + margin, width / 2 - margin + 1e-9, self.cell)
+        if len(u) == 0 or len(v) == 0:
+            return 0.0
+        uu, vv = np.meshgrid(u, v)
+        c, s = np.cos(yaw), np.sin(yaw)
+        x = centre_xy[0] + c * uu.ravel() - s * vv.ravel()
+        y = centre_xy[1] + s * uu.ravel() + c * vv.ravel()
+        k = np.floor(x / self.cell).astype(np.int64) * (1 << 32) + np.floor(y / self.cell).astype(np.int64)
+        pos = np.minimum(np.searchsorted(self.keys, k), len(self.keys) - 1)
+        return float(np.mean(self.keys[pos] == k))
 
 
 def _grow(lo: float, hi: float, target: float, sensor: float, proj: np.ndarray | None = None,
@@ -504,29 +698,50 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
     rng = np.linalg.norm(pts[:, :2], axis=1)
     pts = pts[(rng >= options.min_range) & (rng <= options.max_range)]
     T_map_sensor = np.asarray(T_map_sensor, dtype=np.float64)
-    out_frame = frame_id if options.output_frame == "sensor" else "map"
+    if options.output_frame not in ("sensor", "map", "level"):
+        raise UsageError(f"output_frame must be sensor, map or level, not {options.output_frame!r}")
+    out_frame = {"sensor": frame_id, "map": "map", "level": "level"}[options.output_frame]
     dets = Detections(int(stamp_ns), out_frame, [])
     if len(pts) == 0:
         return dets
-    pm = transform_points(T_map_sensor, pts)
+    T_level_sensor = model.T_level_map @ T_map_sensor
+    pm = transform_points(T_level_sensor, pts)
     ground = model.ground.height_at(pm[:, :2])
     rel = pm[:, 2] - ground
     keep = (rel > options.ground_clearance) & (rel < options.max_height)
+    if options.tall_height > 0:
+        # Cells crossed by something taller than any vehicle (a pole, a trunk under its crown,
+        # a mast) are structure: dropping them keeps a car beside a pole its own cluster.
+        tall = rel > options.tall_height
+        if tall.any():
+            cell = options.cluster_cell
+            key = lambda q: np.floor(q[:, 0] / cell).astype(np.int64) * (1 << 32) + np.floor(q[:, 1] / cell).astype(np.int64)  # noqa: E731
+            tall_keys = np.unique(key(pm[tall]))
+            k = key(pm)
+            pos = np.minimum(np.searchsorted(tall_keys, k), len(tall_keys) - 1)
+            keep &= tall_keys[pos] != k
+    free = _FreeSpace(pm[rel <= options.ground_clearance, :2]) if options.free_space else None
     pm, ground = pm[keep], ground[keep]
     bg = model.is_background(pm, options)
-    sensor_xy = T_map_sensor[:2, 3]
+    sensor_xy = T_level_sensor[:2, 3]
     boxes: list[Box3D] = []
     groups = [(~bg, 1.0, False)]
     if options.static_objects and model.has_map:
         groups.append((bg, options.static_score_scale, True))
     for mask, scale, static in groups:
-        for box in _cluster_boxes(pm[mask], ground[mask], sensor_xy, options):
+        for box in _cluster_boxes(pm[mask], ground[mask], sensor_xy, options, free,
+                                  model.headings if options.snap_to_roads else ()):
             if static and not _static_vehicle(box):
                 continue  # static poles, bushes, kiosks: only clear car/van shapes are trusted
             boxes.append(replace(box, score=box.score * scale, frame_id="map",
                                  extra={**box.extra, "static": static}))
     if options.output_frame == "sensor":
-        T_sensor_map = invert_T(T_map_sensor)
-        boxes = [b.transformed(T_sensor_map, frame_id) for b in boxes]
+        T_sensor_level = invert_T(T_level_sensor)
+        boxes = [b.transformed(T_sensor_level, frame_id) for b in boxes]
+    elif options.output_frame == "map":
+        T_map_level = invert_T(model.T_level_map)
+        boxes = [b.transformed(T_map_level, "map") for b in boxes]
+    else:
+        boxes = [replace(b, frame_id="level") for b in boxes]
     dets.boxes = boxes
     return dets

@@ -39,6 +39,7 @@ __all__ = [
     "superclass",
     "evaluate_coop",
     "average_precision_voc",
+    "ap_r40",
     "hidden_recall",
     "transmission_bytes",
     "BYTES_PER_BOX",
@@ -67,6 +68,8 @@ class CoopEvalOptions:
     band_iou: float = 0.5
     hidden_iou: float = 0.5
     hidden_min_score: float = 0.0
+    max_distance: float | None = None    # also drop boxes farther than this (BEV, from the origin)
+    ignore_occluded: bool = False        # GT with occlusion 3 neither count nor make a match a FP
 
     def ious(self, cls: str) -> tuple[float, ...]:
         return dict(self.iou_thresholds).get(cls, (0.5,))
@@ -74,9 +77,12 @@ class CoopEvalOptions:
 
 @dataclass
 class CoopEvalResult:
-    """``ap[cls]["3d"|"bev"][iou]`` and ``ap_by_distance[cls][band]["3d"|"bev"]`` in percent."""
+    """``ap[cls]["3d"|"bev"][iou]`` (VOC all points, DAIR-V2X), ``ap_r40[cls]["3d"|"bev"][iou]``
+    (precision interpolated at the 40 recall points 1/40..1) and
+    ``ap_by_distance[cls][band]["3d"|"bev"]``, all in percent."""
 
     ap: dict
+    ap_r40: dict
     ap_by_distance: dict
     num_gt: dict
     num_pred: dict
@@ -87,7 +93,7 @@ class CoopEvalResult:
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return {"metric": "dair-v2x", "frames": self.frames, "ap": self.ap,
+        return {"metric": "dair-v2x", "frames": self.frames, "ap": self.ap, "ap_r40": self.ap_r40,
                 "ap_by_distance": self.ap_by_distance, "num_gt": self.num_gt,
                 "num_pred": self.num_pred, "hidden_recall": self.hidden,
                 "transmission_bytes_per_frame": self.transmission_bytes, **self.extra}
@@ -118,6 +124,17 @@ def average_precision_voc(scores: np.ndarray, is_tp: np.ndarray, num_gt: int) ->
     return ap, prec, rec
 
 
+def ap_r40(precision: np.ndarray, recall: np.ndarray) -> float:
+    """Mean over the recall points 1/40, ..., 1 of the best precision at that recall or more."""
+    if len(recall) == 0:
+        return 0.0
+    best = np.maximum.accumulate(np.asarray(precision)[::-1])[::-1]
+    pts = np.arange(1, 41) / 40.0
+    idx = np.searchsorted(recall, pts - 1e-12, side="left")
+    vals = np.where(idx < len(recall), best[np.minimum(idx, len(recall) - 1)], 0.0)
+    return float(vals.mean() * 100)
+
+
 def _in_range(arr: np.ndarray, rng) -> np.ndarray:
     if rng is None or len(arr) == 0:
         return np.ones(len(arr), dtype=bool)
@@ -145,11 +162,36 @@ def _match(iou: np.ndarray, pred_scores: np.ndarray, thr: float) -> tuple[np.nda
     return used, gt_hit
 
 
-def _frame_arrays(boxes: list[Box3D], cls: str, rng) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    idx = [i for i, b in enumerate(boxes) if superclass(b.label) == cls]
-    arr = boxes_to_array([boxes[i] for i in idx])
-    keep = _in_range(arr, rng)
-    return arr[keep], np.array([boxes[i].score for i in idx], dtype=float)[keep], [i for i, k in zip(idx, keep) if k]
+def _frame_arrays(boxes: list[Box3D], cls: str, options: CoopEvalOptions
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Boxes (K,7), scores (K,) and occlusion levels (K,) of one class inside the range."""
+    sel = [b for b in boxes if superclass(b.label) == cls]
+    arr = boxes_to_array(sel)
+    keep = _in_range(arr, options.range_xyz)
+    if options.max_distance is not None and len(arr):
+        keep &= np.hypot(arr[:, 0], arr[:, 1]) <= options.max_distance
+    scores = np.array([b.score for b in sel], dtype=float)
+    occl = np.array([b.occlusion for b in sel], dtype=int)
+    return arr[keep], scores[keep], occl[keep]
+
+
+def _iou_mats(g: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:
+    from .iou import bev_iou, iou_3d
+
+    if len(g) == 0 or len(p) == 0:
+        z = np.zeros((len(g), len(p)))
+        return {"3d": z, "bev": z}
+    return {"3d": iou_3d(g, p), "bev": bev_iou(g, p)}
+
+
+def _drop_ignored(iou_ignored: np.ndarray, used: np.ndarray, thr: float) -> np.ndarray:
+    """Predictions left unmatched that overlap an ignored GT are dropped (not FP)."""
+    keep = np.ones(len(used), dtype=bool)
+    if iou_ignored.size:
+        free = ~used
+        hits = (iou_ignored >= thr).any(axis=0) & free
+        keep &= ~hits
+    return keep
 
 
 def evaluate_coop(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]],
@@ -157,11 +199,12 @@ def evaluate_coop(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]],
                   roadside_boxes_per_frame: list[int] | None = None) -> CoopEvalResult:
     """DAIR-V2X AP (3D and BEV at each IoU threshold, and by distance band) and the
     hidden-object recall of vehicle-frame predictions against vehicle-frame GT."""
-    from .iou import bev_iou, iou_3d
+    from .iou import bev_iou
 
     if len(gt_frames) != len(pred_frames):
         raise ValueError(f"{len(gt_frames)} GT frames but {len(pred_frames)} prediction frames")
     ap: dict = {}
+    r40: dict = {}
     ap_band: dict = {}
     num_gt: dict = {}
     num_pred: dict = {}
@@ -176,17 +219,20 @@ def evaluate_coop(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]],
         n_pred_total = 0
         hid_total = 0
         hid_found = 0
-        for gt_boxes, pred_boxes in zip(gt_frames, pred_frames):
-            g, _, g_idx = _frame_arrays(gt_boxes, cls, options.range_xyz)
-            p, s, _ = _frame_arrays(pred_boxes, cls, options.range_xyz)
+        for gt_boxes, pred_boxes in zip(gt_frames, pred_frames, strict=True):
+            g_all, _, occl = _frame_arrays(gt_boxes, cls, options)
+            p, s, _ = _frame_arrays(pred_boxes, cls, options)
+            ign = (occl == 3) if options.ignore_occluded else np.zeros(len(g_all), dtype=bool)
+            g, g_ign = g_all[~ign], g_all[ign]
             n_gt_total += len(g)
             n_pred_total += len(p)
-            mats = {"3d": iou_3d(g, p) if len(g) and len(p) else np.zeros((len(g), len(p))),
-                    "bev": bev_iou(g, p) if len(g) and len(p) else np.zeros((len(g), len(p)))}
+
+            mats, mats_ign = _iou_mats(g, p), _iou_mats(g_ign, p)
             for (kind, t), (sc, tp) in pooled.items():
                 used, _ = _match(mats[kind], s, t)
-                sc.append(s)
-                tp.append(used)
+                keep = _drop_ignored(mats_ign[kind], used, t)
+                sc.append(s[keep])
+                tp.append(used[keep])
             g_dist = np.hypot(g[:, 0], g[:, 1]) if len(g) else np.zeros(0)
             p_dist = np.hypot(p[:, 0], p[:, 1]) if len(p) else np.zeros(0)
             for (kind, b), (sc, tp, cnt) in pooled_band.items():
@@ -194,37 +240,41 @@ def evaluate_coop(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]],
                 gm = (g_dist >= lo) & (g_dist < hi)
                 pm = (p_dist >= lo) & (p_dist < hi)
                 used, _ = _match(mats[kind][np.ix_(gm, pm)], s[pm], options.band_iou)
-                sc.append(s[pm])
-                tp.append(used)
+                keep = _drop_ignored(mats_ign[kind][:, pm], used, options.band_iou)
+                sc.append(s[pm][keep])
+                tp.append(used[keep])
                 cnt[0] += int(gm.sum())
             # hidden objects: GT the vehicle could not see
-            occl = np.array([gt_boxes[i].occlusion for i in g_idx], dtype=int)
             hm = occl == 3
             if hm.any():
                 pm = s >= options.hidden_min_score
-                _, hit = _match(mats["bev"][np.ix_(hm, pm)], s[pm], options.hidden_iou)
+                hid = bev_iou(g_all[hm], p[pm]) if pm.any() else np.zeros((int(hm.sum()), 0))
+                _, hit = _match(hid, s[pm], options.hidden_iou)
                 hid_total += int(hm.sum())
                 hid_found += int(hit.sum())
         ap[cls] = {"3d": {}, "bev": {}}
+        r40[cls] = {"3d": {}, "bev": {}}
         curves[cls] = {"3d": {}, "bev": {}}
         for (kind, t), (sc, tp) in pooled.items():
             a, prec, rec = average_precision_voc(np.concatenate(sc) if sc else np.zeros(0),
                                                  np.concatenate(tp) if tp else np.zeros(0, bool),
                                                  n_gt_total)
             ap[cls][kind][str(t)] = a
+            r40[cls][kind][str(t)] = ap_r40(prec, rec)
             curves[cls][kind][str(t)] = {"precision": prec, "recall": rec}
         ap_band[cls] = {}
         for (kind, b), (sc, tp, cnt) in pooled_band.items():
             name = f"{bands[b][0]:g}-{bands[b][1]:g}m"
             a, _, _ = average_precision_voc(np.concatenate(sc), np.concatenate(tp), cnt[0])
-            ap_band[cls].setdefault(name, {"num_gt": cnt[0]})[kind] = a
+            # a band without GT has no AP (None), not 0
+            ap_band[cls].setdefault(name, {"num_gt": cnt[0]})[kind] = a if cnt[0] else None
         num_gt[cls] = n_gt_total
         num_pred[cls] = n_pred_total
         hidden[cls] = {"hidden_gt": hid_total, "found": hid_found,
                        "recall": (hid_found / hid_total) if hid_total else None,
                        "iou_bev": options.hidden_iou}
     ab = transmission_bytes(roadside_boxes_per_frame) if roadside_boxes_per_frame is not None else None
-    return CoopEvalResult(ap=ap, ap_by_distance=ap_band, num_gt=num_gt, num_pred=num_pred,
+    return CoopEvalResult(ap=ap, ap_r40=r40, ap_by_distance=ap_band, num_gt=num_gt, num_pred=num_pred,
                           hidden=hidden, curves=curves, frames=len(gt_frames),
                           transmission_bytes=ab)
 

@@ -14,7 +14,7 @@ __all__ = ["kitti_table_rows", "coop_table_rows", "plot_kitti_pr", "plot_coop_pr
            "COOP_COLUMNS"]
 
 KITTI_COLUMNS = ["class", "set", "metric", "IoU", "easy", "mod", "hard", "GT e/m/h"]
-COOP_COLUMNS = ["class", "metric", "IoU", "AP", "GT", "pred"]
+COOP_COLUMNS = ["class", "metric", "IoU", "AP", "AP R40", "GT", "pred"]
 
 
 def kitti_table_rows(result: KittiEvalResult, *, samplings: tuple[str, ...] = ("R40", "R11"),
@@ -47,14 +47,16 @@ def coop_table_rows(result: CoopEvalResult) -> list[list[object]]:
     for cls, kinds in result.ap.items():
         for kind, by_iou in kinds.items():
             for thr, ap in by_iou.items():
-                rows.append([cls, f"AP-{kind.upper()}", thr, round(ap, 2), result.num_gt[cls],
+                rows.append([cls, f"AP-{kind.upper()}", thr, round(ap, 2),
+                             round(result.ap_r40[cls][kind][thr], 2), result.num_gt[cls],
                              result.num_pred[cls]])
         for band, v in result.ap_by_distance[cls].items():
-            rows.append([cls, f"AP-3D {band}", "0.5", round(v["3d"], 2), v["num_gt"], ""])
+            rows.append([cls, f"AP-3D {band}", "0.5", "-" if v["3d"] is None else round(v["3d"], 2), "",
+                         v["num_gt"], ""])
         h = result.hidden[cls]
         if h["hidden_gt"]:
-            rows.append([cls, "hidden recall", f"BEV {h['iou_bev']:g}", round(100 * h["recall"], 1),
-                         h["hidden_gt"], h["found"]])
+            rows.append([cls, "hidden recall %", f"BEV {h['iou_bev']:g}", round(100 * h["recall"], 1), "",
+                         h["hidden_gt"], f"{h['found']} found"])
     return rows
 
 
@@ -79,8 +81,8 @@ def plot_kitti_pr(result: KittiEvalResult, out_dir: str | Path, *, overlap_set: 
         if cur is None:
             continue
         fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharey=True)
-        for ax, metric in zip(axes, ("bbox", "bev", "3d")):
-            for d, color in zip(DIFFICULTIES, ("tab:green", "tab:blue", "tab:red")):
+        for ax, metric in zip(axes, ("bbox", "bev", "3d"), strict=True):
+            for d, color in zip(DIFFICULTIES, ("tab:green", "tab:blue", "tab:red"), strict=True):
                 c = cur[metric][d]
                 n = len(c["thresholds"])
                 if n == 0:
@@ -117,7 +119,7 @@ def plot_coop_pr(results: dict[str, CoopEvalResult], out_dir: str | Path, *, cls
     if not thrs:
         return []
     fig, axes = plt.subplots(1, len(thrs), figsize=(4.3 * len(thrs), 4), sharey=True, squeeze=False)
-    for ax, thr in zip(axes[0], thrs):
+    for ax, thr in zip(axes[0], thrs, strict=True):
         for name, res in results.items():
             c = res.curves[cls][kind][thr]
             if len(c["recall"]):

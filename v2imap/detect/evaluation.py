@@ -28,6 +28,8 @@ class EvaluateConfig:
     missing_pred: str = "error"               # "error" | "empty"
     baseline: str | None = None               # dair: a second prediction set (e.g. vehicle only)
     roadside: str | None = None               # dair: roadside detections sent (transmission cost)
+    range_filter: str = "dair"                # dair: "dair" (x 0..100, |y| <= 39.68, z -3..1) | "all"
+    max_distance: float | None = None         # dair: also drop boxes farther than this (m)
     force: bool = False
 
 
@@ -55,14 +57,32 @@ def resolve_label_dir(path: str | Path) -> Path:
                      "KITTI label files")
 
 
+def _T_camera_frame(folder: Path):
+    """The camera view a detection folder's labels are written in (``detections.yaml``
+    ``T_camera_frame``, see v2imap.detect.results); None = ``T_CAMERA_ZUP``."""
+    import numpy as np
+    import yaml
+
+    for meta in (folder / "detections.yaml", folder.parent / "detections.yaml"):
+        if meta.is_file():
+            try:
+                T = (yaml.safe_load(meta.read_text()) or {}).get("T_camera_frame")
+            except yaml.YAMLError:
+                return None
+            return None if T is None else np.asarray(T, dtype=float)
+    return None
+
+
 def read_boxes_folder(folder: Path, frame_ids: list[str], *, missing: str = "error"):
-    """Vehicle-frame ``Box3D`` lists per frame from KITTI labels (in the camera view of the
-    z-up frame, ``T_CAMERA_ZUP``) or DAIR-V2X JSON files."""
+    """Sensor-frame ``Box3D`` lists per frame from KITTI labels (in the camera view of the
+    z-up frame: ``T_camera_frame`` of a detection folder's ``detections.yaml``, else
+    ``T_CAMERA_ZUP``) or DAIR-V2X JSON files."""
     from ..io.kitti_labels import labels_to_boxes, read_dair_labels, read_label_folder
 
     if any(folder.glob("*.txt")):
         labels = read_label_folder(folder, frame_ids, missing=missing)
-        return [labels_to_boxes(labels[f], frame_id=f) for f in frame_ids]
+        T = _T_camera_frame(folder)
+        return [labels_to_boxes(labels[f], T, frame_id=f) for f in frame_ids]
     out = []
     for f in frame_ids:
         path = folder / f"{f}.json"
@@ -96,6 +116,10 @@ def run_evaluate(config: EvaluateConfig, *, progress=None) -> EvaluateOutcome:
     if config.output is not None:
         out = Path(config.output)
         check_not_input(out, [config.gt, config.pred])
+        for d in (gt_dir, pred_dir):
+            # a report inside a label folder would become one of its inputs (or replace one)
+            if out.resolve().is_relative_to(d.resolve()):
+                raise UsageError(f"-o {out} lies inside the input folder {d}: write the report elsewhere")
         if out.is_dir():
             raise UsageError(f"-o {out} is a folder: give the report file name, e.g. {out}/report.json")
         if out.exists() and not config.force:
@@ -156,7 +180,12 @@ def _dair(config: EvaluateConfig, gt_dir: Path, pred_dir: Path, frame_ids: list[
     for c in classes:
         if c not in ("Car", "Pedestrian", "Cyclist"):
             raise UsageError(f"unknown class {c!r} for --metric dair: choose from Car, Pedestrian, Cyclist")
-    options = CoopEvalOptions(classes=classes)
+    if config.range_filter not in ("dair", "all"):
+        raise UsageError(f"--range must be dair or all, not {config.range_filter!r}")
+    if config.max_distance is not None and config.max_distance <= 0:
+        raise UsageError(f"--max-distance must be positive, got {config.max_distance:g}")
+    options = CoopEvalOptions(classes=classes, max_distance=config.max_distance,
+                              **({"range_xyz": None} if config.range_filter == "all" else {}))
     gt = read_boxes_folder(gt_dir, frame_ids)
     pred = read_boxes_folder(pred_dir, frame_ids, missing=config.missing_pred)
     roadside_counts = None

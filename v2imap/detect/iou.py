@@ -54,8 +54,8 @@ def _as_boxes(a: np.ndarray, name: str) -> np.ndarray:
 def bev_corners(rects: np.ndarray) -> np.ndarray:
     """(N,4,2) counter-clockwise corners of rectangles ``(N,5)`` = ``cx cy l w angle``."""
     rects = np.asarray(rects, dtype=np.float64).reshape(-1, 5)
-    cx, cy, l, w, a = rects.T
-    lx = np.array([0.5, -0.5, -0.5, 0.5])[None, :] * l[:, None]
+    cx, cy, length, w, a = rects.T
+    lx = np.array([0.5, -0.5, -0.5, 0.5])[None, :] * length[:, None]
     ly = np.array([0.5, 0.5, -0.5, -0.5])[None, :] * w[:, None]
     c, s = np.cos(a)[:, None], np.sin(a)[:, None]
     return np.stack([c * lx - s * ly + cx[:, None], s * lx + c * ly + cy[:, None]], axis=-1)
@@ -136,13 +136,13 @@ def _rect_intersection_numpy(ra: np.ndarray, rb: np.ndarray) -> np.ndarray:
         t = (qp[..., 0] * s[..., 1] - qp[..., 1] * s[..., 0]) / denom
         u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / denom
     ok = (np.abs(denom) > 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-    inter = p + np.nan_to_num(t)[..., None] * r
+    inter = p + np.where(ok, t, 0.0)[..., None] * r
     pts.append(inter.reshape(-1, 16, 2))
     masks.append(ok.reshape(-1, 16))
     P = np.concatenate(pts, axis=1)                                 # (P,24,2)
     M = np.concatenate(masks, axis=1) & valid[:, None]
     cnt = M.sum(axis=1)
-    mean = (P * M[..., None]).sum(axis=1) / np.maximum(cnt, 1)[:, None]
+    mean = np.where(M[..., None], P, 0.0).sum(axis=1) / np.maximum(cnt, 1)[:, None]
     ang = np.arctan2(P[..., 1] - mean[:, None, 1], P[..., 0] - mean[:, None, 0])
     ang = np.where(M, ang, np.inf)
     order = np.argsort(ang, axis=1, kind="stable")

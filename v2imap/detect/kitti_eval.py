@@ -234,12 +234,12 @@ def evaluate_kitti(gt_frames: list[KittiLabels], dt_frames: list[KittiLabels],
         curves[cls] = {}
         num_gt[cls] = {}
         cleaned = [_clean(gt, dt, cls, d) for d in range(3)]
-        for dname, (_, _, n) in zip(DIFFICULTIES, cleaned):
+        for dname, (_, _, n) in zip(DIFFICULTIES, cleaned, strict=True):
             num_gt[cls][dname] = n
         cache: dict = {}
         for set_name in options.overlap_sets:
             mins = sets[set_name]
-            res = {"min_overlap": dict(zip(METRICS, mins)), "R11": {}, "R40": {}}
+            res = {"min_overlap": dict(zip(METRICS, mins, strict=True)), "R11": {}, "R40": {}}
             cur = {}
             for m_idx, metric in enumerate(METRICS):
                 want_aos = compute_aos and metric == "bbox"

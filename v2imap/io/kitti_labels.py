@@ -91,8 +91,8 @@ class KittiLabels:
     def camera_boxes(self) -> np.ndarray:
         """(N,7) ``x y z l h w ry`` in the camera frame (bottom centre), the layout of
         :func:`v2imap.detect.iou.camera_bev_iou` / ``camera_3d_iou``."""
-        h, w, l = self.dimensions_hwl.T
-        return np.column_stack([self.location, l, h, w, self.rotation_y])
+        h, w, length = self.dimensions_hwl.T
+        return np.column_stack([self.location, length, h, w, self.rotation_y])
 
 
 def parse_label_text(text: str, source: str = "<text>") -> KittiLabels:
@@ -182,12 +182,12 @@ def format_labels(labels: KittiLabels, *, with_score: bool | None = None, decima
     d = decimals
     lines = []
     for i in range(len(labels)):
-        h, w, l = labels.dimensions_hwl[i]
+        h, w, length = labels.dimensions_hwl[i]
         x, y, z = labels.location[i]
         b = labels.bbox[i]
         line = (f"{labels.name[i]} {labels.truncated[i]:.2f} {int(labels.occluded[i])} "
                 f"{labels.alpha[i]:.{d}f} {b[0]:.2f} {b[1]:.2f} {b[2]:.2f} {b[3]:.2f} "
-                f"{h:.{d}f} {w:.{d}f} {l:.{d}f} {x:.{d}f} {y:.{d}f} {z:.{d}f} "
+                f"{h:.{d}f} {w:.{d}f} {length:.{d}f} {x:.{d}f} {y:.{d}f} {z:.{d}f} "
                 f"{labels.rotation_y[i]:.{d}f}")
         if with_score:
             line += f" {labels.score[i]:.6f}"
@@ -224,7 +224,7 @@ def labels_to_boxes(labels: KittiLabels, T_camera_lidar: np.ndarray | None = Non
         name = str(labels.name[i])
         if skip_dontcare and name == "DontCare":
             continue
-        h, w, l = labels.dimensions_hwl[i]
+        h, w, length = labels.dimensions_hwl[i]
         bottom = labels.location[i]
         centre_cam = bottom - np.array([0.0, h / 2.0, 0.0])    # camera y points down
         centre = R @ centre_cam + T_lidar_camera[:3, 3]
@@ -232,7 +232,7 @@ def labels_to_boxes(labels: KittiLabels, T_camera_lidar: np.ndarray | None = Non
         heading_cam = np.array([np.cos(ry), 0.0, -np.sin(ry)])  # heading of ry about camera y
         heading = R @ heading_cam
         yaw = float(np.arctan2(heading[1], heading[0]))
-        boxes.append(Box3D(centre, [l, w, h], yaw, label=name, score=float(labels.score[i]),
+        boxes.append(Box3D(centre, [length, w, h], yaw, label=name, score=float(labels.score[i]),
                            frame_id=frame_id, truncation=float(labels.truncated[i]),
                            occlusion=int(labels.occluded[i]), alpha=float(labels.alpha[i]),
                            bbox_2d=labels.bbox[i].copy()))
@@ -279,13 +279,13 @@ def boxes_to_labels(boxes: list[Box3D], T_camera_lidar: np.ndarray | None = None
     bbox = np.zeros((n, 4))
     dims = np.zeros((n, 3))
     for i, b in enumerate(boxes):
-        l, w, h = b.size_lwh
+        length, w, h = b.size_lwh
         centre_cam = R @ b.center_xyz + t
         loc[i] = centre_cam + np.array([0.0, h / 2.0, 0.0])
         heading = R @ np.array([np.cos(b.yaw), np.sin(b.yaw), 0.0])
         ry[i] = _wrap(-np.arctan2(heading[2], heading[0]))
         alpha[i] = b.alpha if b.alpha != -10.0 else _wrap(ry[i] - np.arctan2(loc[i, 0], loc[i, 2]))
-        dims[i] = (h, w, l)
+        dims[i] = (h, w, length)
         if b.bbox_2d is not None:
             bbox[i] = np.asarray(b.bbox_2d, dtype=float).reshape(4)
         elif P2 is not None:
@@ -441,10 +441,10 @@ def _box_from_corners(c: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     near = np.argsort(dist)[:2]
     e1, e2 = d[near[0]], d[near[1]]
     n1, n2 = np.linalg.norm(e1), np.linalg.norm(e2)
-    long_edge, l, w = (e1, n1, n2) if n1 >= n2 else (e2, n2, n1)
+    long_edge, length, w = (e1, n1, n2) if n1 >= n2 else (e2, n2, n1)
     yaw = float(np.arctan2(long_edge[1], long_edge[0]))
     yaw = float(_wrap(yaw))
-    return centre, np.array([l, w, h]), yaw
+    return centre, np.array([length, w, h]), yaw
 
 
 def read_dair_labels(path: str | os.PathLike, *, frame_id: str = "",

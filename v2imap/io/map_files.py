@@ -64,7 +64,7 @@ MAP_FORMAT_VERSION = 1
 CHECKPOINT_NAME = "checkpoint/state.npz"
 SCORE_COLUMNS = ["frame", "input", "input_frame", "stamp_ns", "status", "reason", "keyframe",
                  "points", "iterations", "converged", "fitness", "nvtl", "transform_probability",
-                 "jump_m", "jump_deg", "correction_m", "correction_deg", "degenerate",
+                 "jump_m", "jump_deg", "correction_m", "correction_deg", "ground_m", "ground_deg", "degenerate",
                  "align_ms", "frame_ms"]
 
 

@@ -125,3 +125,21 @@ def carve(cen, skip, R, t, img, el_min, el_res, az_res, voxel, margin, margin_pe
         if best < np.inf and best > r + margin + margin_per_m * r:
             out[i] = True
     return out
+
+
+@njit(cache=True)
+def lookup(keys, table_keys, table_vals, bits):
+    mask = (1 << bits) - 1
+    out = np.full(len(keys), -1, dtype=np.int64)
+    for p in range(len(keys)):
+        key = keys[p]
+        s = _slot(key, bits)
+        while True:
+            k = table_keys[s]
+            if k == key:
+                out[p] = table_vals[s]
+                break
+            if k == _EMPTY:
+                break
+            s = (s + 1) & mask
+    return out

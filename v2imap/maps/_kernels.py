@@ -110,93 +110,96 @@ def rehash(ijk, n, capacity):
     return table_keys, table_vals
 
 
-@njit(cache=True, inline="always")
-def _point_terms(y0, y1, y2, inv_res, radius2, table_keys, table_vals, means, icov, valid,
-                 offsets, d1, d2, out):
-    """Sum one point's neighbour terms into out[0..10]:
-    0 score, 1..3 s = Σ w C q, 4..9 P = Σ w (C - d2 (Cq)(Cq)^T) (xx xy xz yy yz zz),
-    10 number of neighbour voxels seen. w = d1 d2 exp(-d2/2 q^T C q)."""
-    bx = int(np.floor(y0 * inv_res))
-    by = int(np.floor(y1 * inv_res))
-    bz = int(np.floor(y2 * inv_res))
-    for j in range(out.shape[0]):
-        out[j] = 0.0
-    for k in range(offsets.shape[0]):
-        v = _lookup(table_keys, table_vals, bx + offsets[k, 0], by + offsets[k, 1],
-                    bz + offsets[k, 2])
-        if v < 0 or valid[v] == 0:
-            continue
-        q0 = y0 - means[v, 0]
-        q1 = y1 - means[v, 1]
-        q2 = y2 - means[v, 2]
-        if radius2 > 0.0 and q0 * q0 + q1 * q1 + q2 * q2 > radius2:
-            continue
-        out[10] += 1.0
-        cxx = icov[v, 0]
-        cxy = icov[v, 1]
-        cxz = icov[v, 2]
-        cyy = icov[v, 3]
-        cyz = icov[v, 4]
-        czz = icov[v, 5]
-        b0 = cxx * q0 + cxy * q1 + cxz * q2
-        b1 = cxy * q0 + cyy * q1 + cyz * q2
-        b2 = cxz * q0 + cyz * q1 + czz * q2
-        ex = 0.5 * d2 * (q0 * b0 + q1 * b1 + q2 * b2)
-        if ex > _MAX_EXPONENT:
-            continue
-        e = np.exp(-ex)
-        out[0] += -d1 * e
-        w = d1 * d2 * e
-        out[1] += w * b0
-        out[2] += w * b1
-        out[3] += w * b2
-        wd = w * d2
-        out[4] += w * cxx - wd * b0 * b0
-        out[5] += w * cxy - wd * b0 * b1
-        out[6] += w * cxz - wd * b0 * b2
-        out[7] += w * cyy - wd * b1 * b1
-        out[8] += w * cyz - wd * b1 * b2
-        out[9] += w * czz - wd * b2 * b2
-
-
 @njit(cache=True, parallel=True)
 def score_derivatives(src, R, t, res, radius, table_keys, table_vals, means, icov, valid,
                       offsets, d1, d2):
     """Score, gradient (6) and Hessian (6,6) of the NDT score at pose (R, t).
 
-    Returns (score, gradient, hessian, points_with_neighbours)."""
+    Returns (score, gradient, hessian, points_with_neighbours). Per point the neighbour terms
+    are gathered first, s = Σ w C q and P = Σ w (C - d2 (Cq)(Cq)^T) with
+    w = d1 d2 exp(-d2/2 q^T C q); then gradient [s, z × s] and Hessian J^T P J + the
+    second-derivative term are added once per point (J is the same for every neighbour).
+    Everything is scalar locals so numba keeps it in registers."""
     n = src.shape[0]
     nchunks = (n + CHUNK - 1) // CHUNK
     part = np.zeros((nchunks, 29))
     inv_res = 1.0 / res
     radius2 = radius * radius
+    nk = offsets.shape[0]
     for c in prange(nchunks):
-        acc = np.zeros(29)
-        o = np.zeros(11)
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = 0.0
+        h00 = h01 = h02 = h03 = h04 = h05 = 0.0
+        h11 = h12 = h13 = h14 = h15 = 0.0
+        h22 = h23 = h24 = h25 = 0.0
+        h33 = h34 = h35 = h44 = h45 = h55 = 0.0
+        npts = 0.0
         for i in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            x0, x1, x2 = src[i, 0], src[i, 1], src[i, 2]
+            x0 = src[i, 0]
+            x1 = src[i, 1]
+            x2 = src[i, 2]
             z0 = R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2
             z1 = R[1, 0] * x0 + R[1, 1] * x1 + R[1, 2] * x2
             z2 = R[2, 0] * x0 + R[2, 1] * x1 + R[2, 2] * x2
-            _point_terms(z0 + t[0], z1 + t[1], z2 + t[2], inv_res, radius2, table_keys,
-                         table_vals, means, icov, valid, offsets, d1, d2, o)
-            if o[10] == 0.0:
+            y0 = z0 + t[0]
+            y1 = z1 + t[1]
+            y2 = z2 + t[2]
+            bx = int(np.floor(y0 * inv_res))
+            by = int(np.floor(y1 * inv_res))
+            bz = int(np.floor(y2 * inv_res))
+            sc = 0.0
+            s0 = s1 = s2 = 0.0
+            pxx = pxy = pxz = pyy = pyz = pzz = 0.0
+            seen = 0
+            for k in range(nk):
+                v = _lookup(table_keys, table_vals, bx + offsets[k, 0], by + offsets[k, 1],
+                            bz + offsets[k, 2])
+                if v < 0 or valid[v] == 0:
+                    continue
+                q0 = y0 - means[v, 0]
+                q1 = y1 - means[v, 1]
+                q2 = y2 - means[v, 2]
+                if radius2 > 0.0 and q0 * q0 + q1 * q1 + q2 * q2 > radius2:
+                    continue
+                seen += 1
+                cxx = icov[v, 0]
+                cxy = icov[v, 1]
+                cxz = icov[v, 2]
+                cyy = icov[v, 3]
+                cyz = icov[v, 4]
+                czz = icov[v, 5]
+                b0 = cxx * q0 + cxy * q1 + cxz * q2
+                b1 = cxy * q0 + cyy * q1 + cyz * q2
+                b2 = cxz * q0 + cyz * q1 + czz * q2
+                ex = 0.5 * d2 * (q0 * b0 + q1 * b1 + q2 * b2)
+                if ex > _MAX_EXPONENT:
+                    continue
+                e = np.exp(-ex)
+                sc += -d1 * e
+                w = d1 * d2 * e
+                s0 += w * b0
+                s1 += w * b1
+                s2 += w * b2
+                wd = w * d2
+                pxx += w * cxx - wd * b0 * b0
+                pxy += w * cxy - wd * b0 * b1
+                pxz += w * cxz - wd * b0 * b2
+                pyy += w * cyy - wd * b1 * b1
+                pyz += w * cyz - wd * b1 * b2
+                pzz += w * czz - wd * b2 * b2
+            if seen == 0:
                 continue
-            acc[28] += 1.0
-            if o[0] == 0.0:
+            npts += 1.0
+            if sc == 0.0:
                 continue
-            s0, s1, s2 = o[1], o[2], o[3]
-            pxx, pxy, pxz, pyy, pyz, pzz = o[4], o[5], o[6], o[7], o[8], o[9]
-            acc[0] += o[0]
+            a0 += sc
             # gradient: [s, z x s]
-            acc[1] += s0
-            acc[2] += s1
-            acc[3] += s2
-            acc[4] += z1 * s2 - z2 * s1
-            acc[5] += z2 * s0 - z0 * s2
-            acc[6] += z0 * s1 - z1 * s0
-            # A = -[z]x ; PA = P @ A (3x3), columns of A: A[:,0]=(0,-z2,z1), A[:,1]=(z2,0,-z0),
-            # A[:,2]=(-z1,z0,0)
+            a1 += s0
+            a2 += s1
+            a3 += s2
+            a4 += z1 * s2 - z2 * s1
+            a5 += z2 * s0 - z0 * s2
+            a6 += z0 * s1 - z1 * s0
+            # A = -[z]x ; PA = P @ A, columns of A: (0,-z2,z1), (z2,0,-z0), (-z1,z0,0)
             pa00 = -pxy * z2 + pxz * z1
             pa01 = pxx * z2 - pxz * z0
             pa02 = -pxx * z1 + pxy * z0
@@ -206,38 +209,60 @@ def score_derivatives(src, R, t, res, radius, table_keys, table_vals, means, ico
             pa20 = -pyz * z2 + pzz * z1
             pa21 = pxz * z2 - pzz * z0
             pa22 = -pxz * z1 + pyz * z0
-            # A^T P A: (A^T)[i,:] = A[:,i]
-            aa00 = -z2 * pa10 + z1 * pa20
-            aa01 = -z2 * pa11 + z1 * pa21
-            aa02 = -z2 * pa12 + z1 * pa22
-            aa11 = z2 * pa01 - z0 * pa21
-            aa12 = z2 * pa02 - z0 * pa22
-            aa22 = -z1 * pa02 + z0 * pa12
             # second-derivative term s^T Hx_ij = ½(s_i z_j + s_j z_i) - δ_ij (s·z)
             sz = s0 * z0 + s1 * z1 + s2 * z2
-            # upper triangle of 6x6 in row-major order: 21 entries at acc[7..27]
-            acc[7] += pxx
-            acc[8] += pxy
-            acc[9] += pxz
-            acc[10] += pa00
-            acc[11] += pa01
-            acc[12] += pa02
-            acc[13] += pyy
-            acc[14] += pyz
-            acc[15] += pa10
-            acc[16] += pa11
-            acc[17] += pa12
-            acc[18] += pzz
-            acc[19] += pa20
-            acc[20] += pa21
-            acc[21] += pa22
-            acc[22] += aa00 + s0 * z0 - sz
-            acc[23] += aa01 + 0.5 * (s0 * z1 + s1 * z0)
-            acc[24] += aa02 + 0.5 * (s0 * z2 + s2 * z0)
-            acc[25] += aa11 + s1 * z1 - sz
-            acc[26] += aa12 + 0.5 * (s1 * z2 + s2 * z1)
-            acc[27] += aa22 + s2 * z2 - sz
-        part[c, :] = acc
+            h00 += pxx
+            h01 += pxy
+            h02 += pxz
+            h03 += pa00
+            h04 += pa01
+            h05 += pa02
+            h11 += pyy
+            h12 += pyz
+            h13 += pa10
+            h14 += pa11
+            h15 += pa12
+            h22 += pzz
+            h23 += pa20
+            h24 += pa21
+            h25 += pa22
+            # A^T P A, (A^T)[i,:] = A[:,i]
+            h33 += -z2 * pa10 + z1 * pa20 + s0 * z0 - sz
+            h34 += -z2 * pa11 + z1 * pa21 + 0.5 * (s0 * z1 + s1 * z0)
+            h35 += -z2 * pa12 + z1 * pa22 + 0.5 * (s0 * z2 + s2 * z0)
+            h44 += z2 * pa01 - z0 * pa21 + s1 * z1 - sz
+            h45 += z2 * pa02 - z0 * pa22 + 0.5 * (s1 * z2 + s2 * z1)
+            h55 += -z1 * pa02 + z0 * pa12 + s2 * z2 - sz
+        row = part[c]
+        row[0] = a0
+        row[1] = a1
+        row[2] = a2
+        row[3] = a3
+        row[4] = a4
+        row[5] = a5
+        row[6] = a6
+        row[7] = h00
+        row[8] = h01
+        row[9] = h02
+        row[10] = h03
+        row[11] = h04
+        row[12] = h05
+        row[13] = h11
+        row[14] = h12
+        row[15] = h13
+        row[16] = h14
+        row[17] = h15
+        row[18] = h22
+        row[19] = h23
+        row[20] = h24
+        row[21] = h25
+        row[22] = h33
+        row[23] = h34
+        row[24] = h35
+        row[25] = h44
+        row[26] = h45
+        row[27] = h55
+        row[28] = npts
     tot = np.zeros(29)
     for c in range(nchunks):
         for j in range(29):
@@ -268,7 +293,7 @@ def score_metrics(src, R, t, res, radius, table_keys, table_vals, means, icov, v
     inv_res = 1.0 / res
     radius2 = radius * radius
     for c in prange(nchunks):
-        acc = np.zeros(5)
+        acc0 = acc1 = acc2 = acc3 = acc4 = 0.0
         for i in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
             x0, x1, x2 = src[i, 0], src[i, 1], src[i, 2]
             z0 = R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2
@@ -304,15 +329,20 @@ def score_metrics(src, R, t, res, radius, table_keys, table_vals, means, icov, v
                 if ex > _MAX_EXPONENT:
                     continue
                 sc = -d1 * np.exp(-ex)
-                acc[0] += sc
+                acc0 += sc
                 if sc > best:
                     best = sc
             if seen > 0:
-                acc[1] += best
-                acc[2] += 1.0
-                acc[3] += dmin
-                acc[4] += z0 * z0 + z1 * z1 + z2 * z2
-        part[c, :] = acc
+                acc1 += best
+                acc2 += 1.0
+                acc3 += dmin
+                acc4 += z0 * z0 + z1 * z1 + z2 * z2
+        row = part[c]
+        row[0] = acc0
+        row[1] = acc1
+        row[2] = acc2
+        row[3] = acc3
+        row[4] = acc4
     tot = np.zeros(5)
     for c in range(nchunks):
         for j in range(5):

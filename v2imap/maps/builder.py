@@ -45,7 +45,7 @@ import os
 import signal
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +103,8 @@ class BuildMapOptions:
     max_source_points: int = 6000
     resolution: float = 1.0
     coarse_to_fine: tuple[float, ...] = (2.0,)
+    # a static sensor's prediction is within millimetres: no coarse level needed
+    static_coarse_to_fine: tuple[float, ...] = ()
     neighbor_search: str = "DIRECT7"
     max_iterations: int = 30
     mode: str = "auto"
@@ -118,6 +120,11 @@ class BuildMapOptions:
     auto_frames: int = 3
     static_motion_m: float = 0.05
     static_motion_deg: float = 0.3
+    # levelling on the map's ground (moving sensor)
+    ground_correction: bool = True
+    ground_radius_m: float = 25.0
+    ground_max_correction_deg: float = 1.0
+    ground_max_shift_m: float = 0.2
     # motion
     deskew: bool = True
     deskew_refine: bool = True
@@ -125,6 +132,7 @@ class BuildMapOptions:
     min_nvtl_ratio: float = 0.2
     max_jump_m: float = 1.0
     max_jump_deg: float = 5.0
+    max_speed_mps: float = 30.0
     static_max_jump_m: float = 0.3
     static_max_jump_deg: float = 2.0
     max_consecutive_failures: int = 10
@@ -150,16 +158,18 @@ class BuildMapOptions:
         if self.checkpoint_every < 0:
             raise UsageError("checkpoint_every must be >= 0")
 
-    def ndt_options(self):
+    def ndt_options(self, static: bool = False):
         from .ndt import NdtOptions
 
-        return NdtOptions(resolution=self.resolution, coarse_to_fine=tuple(self.coarse_to_fine),
+        ctf = self.static_coarse_to_fine if static else self.coarse_to_fine
+        return NdtOptions(resolution=self.resolution, coarse_to_fine=tuple(ctf),
                           neighbor_search=self.neighbor_search,
                           max_iterations=self.max_iterations, num_threads=self.num_threads)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["coarse_to_fine"] = list(self.coarse_to_fine)
+        d["static_coarse_to_fine"] = list(self.static_coarse_to_fine)
         return d
 
     @classmethod
@@ -181,9 +191,10 @@ class BuildMapOptions:
             d["dynamic"] = DynamicOptions(**dyn)
         elif isinstance(dyn, DynamicOptions):
             d["dynamic"] = dyn
-        if "coarse_to_fine" in d and d["coarse_to_fine"] is not None:
-            ctf = d["coarse_to_fine"]
-            d["coarse_to_fine"] = tuple(float(c) for c in (ctf if isinstance(ctf, (list, tuple)) else [ctf]))
+        for key in ("coarse_to_fine", "static_coarse_to_fine"):
+            if key in d and d[key] is not None:
+                ctf = d[key]
+                d[key] = tuple(float(c) for c in (ctf if isinstance(ctf, (list, tuple)) else [ctf]))
         try:
             return cls(**d)
         except TypeError as exc:
@@ -239,6 +250,37 @@ def deskew_points(points_xyz: np.ndarray, time_offset_ns: np.ndarray,
     kxp = np.cross(k, p)
     kdp = (p @ k)[:, None]
     return p * c + kxp * s + k * kdp * (1.0 - c) + tau[:, None] * v
+
+
+def ground_mask(points_xyz: np.ndarray, *, cell: float = 2.0, tolerance: float = 0.25) -> np.ndarray:
+    """Rough ground points of a scan (sensor frame, z up): within ``tolerance`` of the lowest
+    point of their ``cell`` x ``cell`` m column."""
+    p = np.asarray(points_xyz)
+    if len(p) == 0:
+        return np.zeros(0, dtype=bool)
+    ij = np.floor(p[:, :2] / cell).astype(np.int64)
+    ij -= ij.min(axis=0)
+    key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
+    uniq, inv = np.unique(key, return_inverse=True)
+    zmin = np.full(len(uniq), np.inf)
+    np.minimum.at(zmin, inv, p[:, 2])
+    return p[:, 2] < zmin[inv] + tolerance
+
+
+def _fit_ground_plane(p: np.ndarray, rounds: int = 4) -> tuple[np.ndarray, np.ndarray] | None:
+    """Trimmed least-squares plane ``z = a x + b y + c`` through (N,3) points: (a, b, c) and the
+    inlier mask, or None when too few points remain."""
+    keep = np.ones(len(p), dtype=bool)
+    coef = None
+    for _ in range(rounds):
+        if keep.sum() < 50:
+            return None
+        A = np.column_stack([p[keep, 0], p[keep, 1], np.ones(int(keep.sum()))])
+        coef, *_ = np.linalg.lstsq(A, p[keep, 2], rcond=None)
+        res = p[:, 2] - (coef[0] * p[:, 0] + coef[1] * p[:, 1] + coef[2])
+        mad = float(np.median(np.abs(res[keep])))
+        keep = np.abs(res) < max(0.04, 3.0 * 1.4826 * mad)
+    return coef, keep
 
 
 def _pose_delta(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
@@ -308,6 +350,7 @@ class MapBuilder:
         self.occupancy = VoxelOccupancy(self.options.voxel)
         self.ndt_map = None
         self._ndt_options = self.options.ndt_options()
+        self._ndt_options_static = self.options.ndt_options(static=True)
         self.frame = 0                 # frames integrated (kept) — occupancy's clock
         self.frames_seen = 0
         self.rows: list[dict[str, Any]] = []
@@ -317,6 +360,7 @@ class MapBuilder:
         self.segments: list[_Segment] = []
         self.consecutive_failures = 0
         self.keyframes = 0
+        self._pending: dict[str, Any] | None = None
         self.timing = {"align_ms": 0.0, "integrate_ms": 0.0, "carve_ms": 0.0, "frame_ms": 0.0}
 
     # -- frames ----------------------------------------------------------------------------
@@ -385,9 +429,7 @@ class MapBuilder:
                 return self._skip(row, f"{len(scan)} points in range "
                                        f"[{opts.min_range_m:g}, {opts.max_range_m:g}] m, need {opts.min_points}")
             if self.ndt_map is None:
-                T = self._predict(seg, scan.stamp_ns)[0]
-                self._accept(scan, scan.points_xyz, T, row, keyframe=True, twist=None)
-                row["reason"] = "reference frame"
+                self._reference(scan, seg, row)
                 return row
             return self._register(scan, seg, row)
         finally:
@@ -412,38 +454,158 @@ class MapBuilder:
         src, _ = voxel_centroids(pts, rv)
         return np.ascontiguousarray(_stride(src, opts.max_source_points))
 
-    def _register(self, scan: Scan, seg: _Segment, row: dict[str, Any]) -> dict[str, Any]:
+    def _can_deskew(self, scan: Scan, seg: _Segment) -> bool:
+        return (self.options.deskew and seg.mode != "static"
+                and scan.fields.get("time_offset_ns") is not None)
+
+    def _reference(self, scan: Scan, seg: _Segment, row: dict[str, Any]) -> None:
+        """The very first frame: its pose defines the map. A possibly moving sensor's sweep
+        cannot be de-skewed before its motion is known, so the frame is held back (registered
+        against, not merged) until the next frame gives the velocity."""
+        from .ndt import NdtMap
+
+        T = self._predict(seg, scan.stamp_ns)[0]
+        row["reason"] = "reference frame"
+        if self._can_deskew(scan, seg):
+            self.ndt_map = NdtMap.build(voxel_centroids(self._to_local(scan.points_xyz, T),
+                                                        self.options.voxel)[0],
+                                        [self.options.resolution])
+            self.ndt_map.prepare(self._ndt_options)
+            self._keep(scan, T, row, keyframe=True, pending=True, is_reference=True)
+        else:
+            self._keep(scan, T, row, keyframe=True)
+
+    @staticmethod
+    def _to_local(pts: np.ndarray, T: np.ndarray) -> np.ndarray:
+        return pts @ T[:3, :3].T + T[:3, 3]
+
+    def _usable(self, res) -> bool:
+        """NDT results worth judging: ended at a stationary point (step criterion, or a line
+        search that could not improve any more — a sub-millimetre step on a non-smooth score)
+        with enough overlap."""
+        if res.hit_max_iterations:
+            return False
+        if res.converged:
+            return True
+        return res.reason.startswith("stalled") and res.inlier_ratio >= 0.1
+
+    def _align(self, pts: np.ndarray, T_init: np.ndarray, seg: _Segment, *, coarse: bool):
+        """NDT of one frame. Static sensor: one level. Moving sensor: first without the
+        ground (a sparse LiDAR's ground rings travel with the sensor and pull the estimate
+        towards "no motion"), then all points from there for height, roll and pitch."""
         from .ndt import ndt_align
 
+        if seg.mode == "static":
+            return ndt_align(self._source(pts), self.ndt_map, init_T_target_source=T_init,
+                             options=self._ndt_options_static)
+        T = T_init
+        its = 0
+        ground = ground_mask(pts)
+        if (~ground).sum() >= 100:
+            r1 = ndt_align(self._source(pts[~ground]), self.ndt_map, init_T_target_source=T,
+                           options=self._ndt_options if coarse else self._ndt_options_static)
+            its += r1.iterations
+            if self._usable(r1):
+                T = r1.T_target_source
+        r2 = ndt_align(self._source(pts), self.ndt_map, init_T_target_source=T,
+                       options=self._ndt_options_static)
+        r2.iterations += its
+        return r2
+
+    def _ground_correction(self, pts_sensor: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Level the frame on the map's ground: fit a plane to the frame's ground points and
+        one to the map's voxels at the same places, then tilt (about the sensor) and lift the
+        pose so that the two coincide. Sparse multi-beam LiDARs give NDT a small systematic
+        pitch error (beam lines on facades); without this it accumulates into height drift.
+        Returns the corrected T (unchanged where the map has no ground there yet)."""
+        opts = self.options
+        r_xy = np.hypot(pts_sensor[:, 0], pts_sensor[:, 1])
+        g = ground_mask(pts_sensor) & (r_xy < opts.ground_radius_m)
+        if g.sum() < 200 or len(self.occupancy) == 0:
+            return T
+        src = self._to_local(pts_sensor[g], T)
+        fs = _fit_ground_plane(src)
+        if fs is None:
+            return T
+        (a_s, b_s, c_s), inl = fs
+        src = src[inl]
+        v = self.occupancy.voxel
+        found = np.concatenate([self.occupancy.lookup(src + [0.0, 0.0, dz]) for dz in (-v, 0.0, v)])
+        found = np.unique(found[found >= 0])
+        found = found[self.occupancy.hits[found] >= 1]
+        if len(found) < 100:
+            return T
+        cen = self.occupancy.centroids()[found] if len(found) else np.zeros((0, 3))
+        near = np.abs(cen[:, 2] - (a_s * cen[:, 0] + b_s * cen[:, 1] + c_s)) < 0.3
+        fm = _fit_ground_plane(cen[near])
+        if fm is None:
+            return T
+        (a_m, b_m, c_m), _ = fm
+        n_s = np.array([-a_s, -b_s, 1.0])
+        n_m = np.array([-a_m, -b_m, 1.0])
+        n_s /= np.linalg.norm(n_s)
+        n_m /= np.linalg.norm(n_m)
+        axis = np.cross(n_s, n_m)
+        ang = math.asin(min(1.0, float(np.linalg.norm(axis))))
+        if ang > math.radians(opts.ground_max_correction_deg):
+            return T  # not the same surface: leave NDT's answer alone
+        from scipy.spatial.transform import Rotation
+
+        Rc = (Rotation.from_rotvec(axis / max(np.linalg.norm(axis), 1e-12) * ang).as_matrix()
+              if ang > 1e-9 else np.eye(3))
+        c0 = T[:3, 3]
+        C = np.eye(4)
+        C[:3, :3] = Rc
+        C[:3, 3] = c0 - Rc @ c0
+        x0, y0 = c0[0], c0[1]
+        foot = C[:3, :3] @ np.array([x0, y0, a_s * x0 + b_s * y0 + c_s]) + C[:3, 3]
+        dz = (a_m * foot[0] + b_m * foot[1] + c_m) - foot[2]
+        if abs(dz) > opts.ground_max_shift_m:
+            return T
+        C[2, 3] += dz
+        return C @ T
+
+    def _register(self, scan: Scan, seg: _Segment, row: dict[str, Any]) -> dict[str, Any]:
         opts = self.options
         T_pred, twist = self._predict(seg, scan.stamp_ns)
         offsets = scan.fields.get("time_offset_ns")
-        can_deskew = (opts.deskew and offsets is not None and seg.mode != "static")
+        can_deskew = self._can_deskew(scan, seg)
+        pending = self._pending if (self._pending is not None
+                                    and self._pending["segment"] == seg.index) else None
         pts = scan.points_xyz
         if can_deskew and twist is not None:
             pts = deskew_points(scan.points_xyz, offsets, twist)
         t_a = time.perf_counter()
         try:
-            res = ndt_align(self._source(pts), self.ndt_map, init_T_target_source=T_pred,
-                            options=self._ndt_options)
-            if (can_deskew and opts.deskew_refine and seg.last and res.converged):
-                # re-deskew with the motion the registration found, then polish
+            res = self._align(pts, T_pred, seg, coarse=True)
+            if can_deskew and self._usable(res) and seg.last:
+                # the motion the registration found de-skews the sweep better than the
+                # prediction did; while bootstrapping (no velocity yet) iterate, re-deskewing
+                # the held-back first frame as well
                 t_b, T_b = seg.last[-1]
                 dt = (scan.stamp_ns - t_b) * 1e-9
-                if dt > 0:
+                rounds = (3 if pending is not None else 1) if opts.deskew_refine else 0
+                for _ in range(rounds if dt > 0 else 0):
                     twist = log_se3(invert_T(T_b) @ res.T_target_source) / dt
+                    if pending is not None and pending["is_reference"]:
+                        self._reseed(pending, twist)
                     pts = deskew_points(scan.points_xyz, offsets, twist)
-                    res2 = ndt_align(self._source(pts), self.ndt_map,
-                                     init_T_target_source=res.T_target_source,
-                                     options=self._ndt_options)
-                    res2.iterations += res.iterations
+                    its = res.iterations
+                    res2 = self._align(pts, res.T_target_source, seg, coarse=False)
+                    res2.iterations += its
+                    if not self._usable(res2):
+                        break
                     res = res2
         except RegistrationError as exc:
             row["align_ms"] = (time.perf_counter() - t_a) * 1e3
             return self._skip(row, str(exc))
+        T = res.T_target_source
+        if opts.ground_correction and seg.mode != "static" and self._usable(res):
+            T_g = self._ground_correction(pts, T)
+            row["ground_m"], row["ground_deg"] = _pose_delta(T, T_g)
+            T = T_g
         row["align_ms"] = (time.perf_counter() - t_a) * 1e3
         self.timing["align_ms"] += row["align_ms"]
-        T = res.T_target_source
         jump_m, jump_deg = _pose_delta(T_pred, T)
         row.update(iterations=res.iterations, converged=res.converged, fitness=res.fitness,
                    nvtl=res.nvtl, transform_probability=res.transform_probability,
@@ -452,7 +614,7 @@ class MapBuilder:
         row["correction_m"], row["correction_deg"] = _pose_delta(ref, T)
         if res.hit_max_iterations:
             return self._skip(row, f"hit the iteration cap ({opts.max_iterations}) without converging")
-        if not res.converged:
+        if not self._usable(res):
             return self._skip(row, res.reason or "NDT did not converge")
         if res.nvtl_ratio < opts.min_nvtl_ratio:
             return self._skip(row, f"NVTL {res.nvtl:.3f} is {res.nvtl_ratio:.2f} of its maximum, "
@@ -460,37 +622,71 @@ class MapBuilder:
         static = seg.mode == "static"
         max_m = opts.static_max_jump_m if static else opts.max_jump_m
         max_deg = opts.static_max_jump_deg if static else opts.max_jump_deg
+        if pending is not None:
+            # no velocity was known: the jump is measured against the first frame's motion,
+            # which the gate cannot bound; only the speed limit applies
+            max_m = max(max_m, opts.max_speed_mps * (scan.stamp_ns - seg.last[-1][0]) * 1e-9)
         if jump_m > max_m or jump_deg > max_deg:
             return self._skip(row, f"jump of {jump_m:.2f} m / {jump_deg:.2f} deg from the "
                                    f"prediction exceeds {max_m:g} m / {max_deg:g} deg")
-        self._accept(scan, pts, T, row, keyframe=self._is_keyframe(seg, T), twist=twist)
+        if res.reason and not res.converged:
+            row["reason"] = "accepted after a stalled line search (sub-mm final step)"
+        if pending is not None:
+            self._flush_pending(twist)
+        first_of_segment = seg.kept == 0
+        hold = first_of_segment and can_deskew
+        self._keep(scan, T, row, keyframe=(not hold) and self._is_keyframe(seg, T), pts_sensor=pts,
+                   pending=hold, is_reference=False)
         return row
 
-    def _is_keyframe(self, seg: _Segment, T: np.ndarray) -> bool:
-        opts = self.options
-        if seg.kf_T is None:
-            return True
-        if seg.mode == "static":
-            return (seg.static_kf < opts.static_keyframes
-                    and seg.kept % max(opts.static_keyframe_every, 1) == 0)
-        if seg.mode == "unknown":
-            return False
-        d_m, d_deg = _pose_delta(seg.kf_T, T)
-        return d_m >= opts.keyframe_distance_m or d_deg >= opts.keyframe_rotation_deg
+    def _reseed(self, pending: dict[str, Any], twist: np.ndarray) -> None:
+        """Rebuild the NDT target from the de-skewed reference frame (the only frame in it)."""
+        from .ndt import NdtMap
 
-    def _accept(self, scan: Scan, pts_sensor: np.ndarray, T: np.ndarray, row: dict[str, Any], *,
-                keyframe: bool, twist: np.ndarray | None) -> None:
+        scan = pending["scan"]
+        pts = deskew_points(scan.points_xyz, scan.fields["time_offset_ns"], twist)
+        self.ndt_map = NdtMap.build(voxel_centroids(self._to_local(pts, pending["T"]),
+                                                    self.options.voxel)[0],
+                                    [self.options.resolution])
+        self.ndt_map.prepare(self._ndt_options)
+
+    def _flush_pending(self, twist: np.ndarray | None) -> None:
+        """Merge the held-back first frame of a segment now that its motion is known."""
+        p = self._pending
+        self._pending = None
+        if p is None:
+            return
+        scan, T = p["scan"], p["T"]
+        offsets = scan.fields.get("time_offset_ns")
+        pts = scan.points_xyz
+        if twist is not None and offsets is not None:
+            pts = deskew_points(pts, offsets, twist)
+        if p["is_reference"]:
+            if twist is not None:
+                self._reseed(p, twist)
+        elif twist is not None:
+            try:  # its pose came from a smeared sweep: polish it de-skewed
+                res = self._align(pts, T, self.segments[p["segment"]], coarse=False)
+                if self._usable(res) and _pose_delta(T, res.T_target_source)[0] < self.options.max_jump_m:
+                    T = res.T_target_source
+                    self.poses[p["pose_index"]] = T.copy()
+            except RegistrationError:
+                pass
+        self._merge(scan, pts, T, p["frame"], keyframe=not p["is_reference"])
+
+    def _merge(self, scan: Scan, pts_sensor: np.ndarray, T: np.ndarray, frame: int, *,
+               keyframe: bool) -> None:
+        """Points of a registered frame into the occupancy (and the NDT target if keyframe)."""
         from .ndt import NdtMap
 
         opts = self.options
-        seg = self._seg
         t_i = time.perf_counter()
-        local = pts_sensor @ T[:3, :3].T + T[:3, 3]
-        self.occupancy.integrate(local, scan.fields.get("intensity"), self.frame)
+        local = self._to_local(pts_sensor, T)
+        self.occupancy.integrate(local, scan.fields.get("intensity"), frame)
         t_c = time.perf_counter()
         dyn = opts.dynamic
-        if dyn.enabled and self.frame % max(dyn.carve_every, 1) == 0:
-            self.occupancy.carve(pts_sensor, T, self.frame, dyn)
+        if dyn.enabled and frame % max(dyn.carve_every, 1) == 0:
+            self.occupancy.carve(pts_sensor, T, frame, dyn)
         t_k = time.perf_counter()
         self.timing["integrate_ms"] += (t_c - t_i) * 1e3
         self.timing["carve_ms"] += (t_k - t_c) * 1e3
@@ -501,8 +697,21 @@ class MapBuilder:
                 self.ndt_map.prepare(self._ndt_options)
             else:
                 self.ndt_map.add_points(kf_pts)
+
+    def _keep(self, scan: Scan, T: np.ndarray, row: dict[str, Any], *, keyframe: bool,
+              pts_sensor: np.ndarray | None = None, pending: bool = False,
+              is_reference: bool = False) -> None:
+        seg = self._seg
+        if pending:
+            self._pending = {"scan": scan, "T": T.copy(), "frame": self.frame,
+                             "segment": seg.index, "is_reference": is_reference,
+                             "pose_index": len(self.poses)}
+        else:
+            self._merge(scan, scan.points_xyz if pts_sensor is None else pts_sensor, T,
+                        self.frame, keyframe=keyframe)
+        if keyframe:
             seg.kf_T = T.copy()
-            if seg.mode == "static" or seg.mode == "unknown":
+            if seg.mode != "moving":
                 seg.static_kf += 1
             self.keyframes += 1
         row["keyframe"] = bool(keyframe)
@@ -517,6 +726,18 @@ class MapBuilder:
         self.poses.append(T.copy())
         self.pose_inputs.append(seg.index)
         self._decide_mode(seg)
+
+    def _is_keyframe(self, seg: _Segment, T: np.ndarray) -> bool:
+        opts = self.options
+        if seg.kf_T is None:
+            return True
+        if seg.mode == "static":
+            return (seg.static_kf < opts.static_keyframes
+                    and seg.kept % max(opts.static_keyframe_every, 1) == 0)
+        if seg.mode == "unknown":
+            return False
+        d_m, d_deg = _pose_delta(seg.kf_T, T)
+        return d_m >= opts.keyframe_distance_m or d_deg >= opts.keyframe_rotation_deg
 
     def _decide_mode(self, seg: _Segment) -> None:
         """auto mode: after ``auto_frames`` kept frames, static when none moved noticeably."""
@@ -533,8 +754,14 @@ class MapBuilder:
     def static_sensor_voxels(self) -> bool:
         return bool(self.segments) and all(s.mode == "static" for s in self.segments)
 
+    def finish(self) -> None:
+        """Merge a first frame still held back (an input that ended after one frame)."""
+        if self._pending is not None:
+            self._flush_pending(None)
+
     def result(self) -> MapResult:
-        """The map so far: static voxels' centroids, the dynamic rest, the trajectory."""
+        """The map so far: static voxels' centroids, the dynamic rest, the trajectory (a
+        first frame still held back for de-skewing is not in it until :meth:`finish`)."""
         occ = self.occupancy
         keep = occ.classify(self.options.dynamic, frames_done=self.frame,
                             static_sensor=self.static_sensor_voxels())
@@ -573,6 +800,16 @@ class MapBuilder:
                 arrays[f"ndt{k}_count"] = lvl.count[:n].copy()
                 arrays[f"ndt{k}_sum"] = lvl.sum[:n].copy()
                 arrays[f"ndt{k}_sxx"] = lvl.sxx[:n].copy()
+        pending = None
+        if self._pending is not None:
+            p = self._pending
+            sc = p["scan"]
+            arrays["pending_points"] = sc.points_xyz
+            for k, v in sc.fields.items():
+                arrays[f"pending_field_{k}"] = np.asarray(v)
+            pending = {"T": p["T"].tolist(), "frame": p["frame"], "segment": p["segment"],
+                       "is_reference": p["is_reference"], "pose_index": p["pose_index"],
+                       "stamp_ns": int(sc.stamp_ns), "frame_id": sc.frame_id}
         segs = []
         for s in self.segments:
             segs.append({
@@ -591,6 +828,7 @@ class MapBuilder:
             "ndt_resolutions": list(self.ndt_map.resolutions) if self.ndt_map is not None else [],
             "ndt_num_points": int(self.ndt_map.num_points) if self.ndt_map is not None else 0,
             "options": self.options.to_dict(),
+            "pending": pending,
         }
         return arrays, meta
 
@@ -618,6 +856,14 @@ class MapBuilder:
             seg.kf_T = None if s["kf_T"] is None else np.array(s["kf_T"])
             seg.last = [(int(t), np.array(T)) for t, T in s["last"]]
             b.segments.append(seg)
+        p = meta.get("pending")
+        if p is not None:
+            fields = {k[len("pending_field_"):]: v for k, v in arrays.items()
+                      if k.startswith("pending_field_")}
+            b._pending = {"scan": Scan(arrays["pending_points"], p["stamp_ns"], p["frame_id"], fields),
+                          "T": np.array(p["T"]), "frame": int(p["frame"]),
+                          "segment": int(p["segment"]), "is_reference": bool(p["is_reference"]),
+                          "pose_index": int(p["pose_index"])}
         res = meta.get("ndt_resolutions") or []
         if res:
             m = NdtMap(res)
@@ -646,6 +892,7 @@ def build_map(inputs: Sequence[Iterable[Scan]], options: BuildMapOptions | None 
         b.begin_input(inits[k] if k > 0 else None)
         for scan in scans:
             b.add_scan(scan)
+    b.finish()
     return b.result()
 
 
@@ -1008,6 +1255,7 @@ def build_map_job(job: BuildMapJob, *, progress: Callable[[int, int | None], Non
         raise BuildMapAborted(f"{aborted}; stopped — the map of the {summary.kept} frames kept so "
                               f"far is saved in {out} (loosen the gates or fix the input, then "
                               f"rerun with --force)", builder)
+    builder.finish()
     summary = _write_outputs(out, job, builder, seconds, frames_this_run, resumed_from,
                              finished=True, keep_result=keep_result)
     remove_checkpoint(out)
@@ -1123,4 +1371,3 @@ def load_options_file(path: str | os.PathLike) -> dict[str, Any]:
     return doc
 
 
-_ = replace  # re-exported for callers building variants of options

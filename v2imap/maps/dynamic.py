@@ -49,6 +49,9 @@ class DynamicOptions:
     ``min_hits``: frames a voxel must be hit in to be kept at all. ``static_min_fraction``: for
     a static sensor, the fraction of the frames since a voxel was first hit in which it must be
     hit again (a car that waited at the light is hit in a few per cent of them).
+    ``static_min_span``: a static sensor must have watched a voxel for this many frames since
+    its first hit before it can count as background (what appears in the last frames of a
+    recording cannot be told from a car passing by; capped at half the frames integrated).
     ``max_miss_ratio``: misses allowed per hit. ``max_consecutive_misses``: misses in a row since
     the last hit that mark the voxel as vacated, however long it was occupied before.
     ``carve_every``: carve with every n-th frame (1 = all). ``margin_m`` + ``margin_per_m`` ×
@@ -59,6 +62,7 @@ class DynamicOptions:
     enabled: bool = True
     min_hits: int = 2
     static_min_fraction: float = 0.15
+    static_min_span: int = 10
     max_miss_ratio: float = 0.5
     max_consecutive_misses: int = 3
     carve_every: int = 1
@@ -312,6 +316,14 @@ class VoxelOccupancy:
         self.misses_since_hit[fresh] = 0
         return idx
 
+    def lookup(self, points_map: np.ndarray) -> np.ndarray:
+        """Index of the voxel holding each point, -1 where there is none."""
+        pts = np.ascontiguousarray(points_map, dtype=np.float64).reshape(-1, 3)
+        keys = pack_voxel_keys(pts, self.voxel)
+        if self.backend == "numba":
+            return _kernels().lookup(keys, self._table_keys, self._table_vals, self._table_bits)
+        return np.array([self._index.get(k, -1) for k in keys.tolist()], dtype=np.int64)
+
     # -- carving -------------------------------------------------------------------------------
     def carve(self, points_sensor: np.ndarray, T_map_sensor: np.ndarray, frame: int,
               options: DynamicOptions) -> int:
@@ -354,6 +366,8 @@ class VoxelOccupancy:
         if static_sensor and options.static_min_fraction > 0:
             span = np.maximum(frames_done - self.first_hit[:n].astype(np.int64), 1)
             keep &= hits >= options.static_min_fraction * span
+            min_span = min(options.static_min_span, max(1, frames_done // 2))
+            keep &= span >= min_span
         return keep
 
     # -- checkpoint ----------------------------------------------------------------------------

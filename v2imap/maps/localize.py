@@ -116,7 +116,7 @@ class LocalizeOptions:
     # NDT
     resolution: float = 1.0               # NDT resolution of the final level [m]
     coarse_to_fine: tuple[float, ...] = (2.0,)    # coarser levels while tracking
-    search_coarse_to_fine: tuple[float, ...] = (4.0, 2.0)  # ... when aligning hypotheses
+    search_coarse_to_fine: tuple[float, ...] = (2.0,)  # ... when aligning hypotheses
     score_resolution: float = 2.0         # NDT scoring of search survivors (coarse)
     max_iterations: int = 30
     max_total_iterations: int = 50         # gate: iterations over all levels
@@ -124,7 +124,7 @@ class LocalizeOptions:
     rotation_epsilon: float = 0.0005       # rad
     deskew: bool = True                   # undo motion within the sweep (per-point time)
     # health gates
-    min_nvtl: float = 1.0                 # absolute NVTL floor
+    min_nvtl: float = 0.3                 # absolute NVTL floor (max is 2.2 at 1 m)
     nvtl_ratio: float = 0.6               # ... and vs running median of accepted frames
     min_transform_probability: float = 0.0
     max_jump_m: float = 1.0               # jump of the NDT result against the prediction
@@ -135,6 +135,7 @@ class LocalizeOptions:
     max_yaw_rate_dps: float = 120.0
     max_std_m: float = 0.5                # largest translational standard deviation
     # prediction / bridging
+    velocity_window_s: float = 0.5        # constant-velocity estimate over this window
     max_bridge_s: float = 3.0             # longer gaps: state lost, local search when back
     process_noise_m_per_s: float = 0.5    # covariance growth while bridging
     process_noise_deg_per_s: float = 2.0
@@ -146,12 +147,13 @@ class LocalizeOptions:
     band_m: tuple[float, float] = (0.5, 3.0)   # structure band above ground
     bev_max_range: float = 45.0
     bev_points: int = 400
-    coarse_step_m: float = 1.0
-    coarse_yaw_deg: float = 4.0
-    keep_coarse: int = 300
-    keep_mid: int = 40
-    keep_fine: int = 12
-    keep_ndt: int = 4
+    coarse_step_m: float = 2.0            # stage-0 lattice
+    coarse_yaw_deg: float = 8.0
+    coarse_points: int = 150              # bird's-eye points used at stage 0
+    keep_coarse: int = 120
+    keep_fine: int = 10
+    keep_ndt: int = 3                     # distinct hypotheses aligned with NDT
+    search_points: int = 2000             # NDT points per hypothesis
     ambiguity_ratio: float = 1.02         # winner's NVTL must beat a distinct runner-up by this
     region: SearchRegion | None = None
     seed: int = 0
@@ -344,7 +346,10 @@ class LocalizationMap:
 
         # A LiDAR on a car roof is at least ~1 m from any obstacle.
         blocked = binary_dilation(obstacle, iterations=1)
-        drivable = has_ground & ~blocked
+        # The roadside sensor leaves shadows on the ground (behind cars, poles, curbs): a cell
+        # near seen ground that no obstacle blocks is a candidate too (plane height there).
+        near_ground = binary_dilation(has_ground, iterations=4)
+        drivable = near_ground & ~blocked
         iy, ix = np.nonzero(drivable)
         self.drivable_xy = np.stack([lo[0] + (ix + 0.5) * g, lo[1] + (iy + 0.5) * g], axis=1)
         self.ground_origin = lo
@@ -364,7 +369,7 @@ class LocalizationMap:
         band_full = (lv_full[:, 2] > o.band_m[0]) & (lv_full[:, 2] < o.band_m[1])
         structure_full = lv_full[band_full, :2] if band_full.sum() >= 50 else structure
         self.levels = []
-        for cell, sigma in ((1.0, 1.5), (0.5, 0.6), (0.25, 0.3)):
+        for cell, sigma in ((1.0, 2.0), (1.0, 1.0), (0.5, 0.6), (0.25, 0.3)):
             shp = (int(math.ceil((fhi[1] - flo[1]) / cell)) + 1,
                    int(math.ceil((fhi[0] - flo[0]) / cell)) + 1)
             occ = np.zeros(shp, dtype=bool)
@@ -473,6 +478,7 @@ class Hypothesis:
     bev_score: float
     ndt_score: float = float("nan")       # NVTL at the coarse resolution, before alignment
     result: object | None = None          # RegistrationResult after alignment
+    rank_score: float = float("nan")      # NVTL at the coarse resolution after alignment
 
     @property
     def nvtl(self) -> float:
@@ -614,9 +620,12 @@ class Localizer:
         self.cov = np.full((6, 6), np.nan)
         self.failures = 0
         self.nvtl_hist: list[float] = []
+        self.history: list[tuple[int, np.ndarray]] = []   # consecutive tracked (stamp, pose)
+        self._init_pending: tuple[Scan, FrameResult] | None = None
         ndt = _ndt()
         self._ndt = ndt
         self._ndt_opts = _make_ndt_options(ndt, self.o)
+        self._debug = None  # callable(stage, seeds) for diagnostics
         self._ndt_search_opts = _make_ndt_options(ndt, self.o, search=True)
 
     # -- prediction ---------------------------------------------------------------------
@@ -700,73 +709,95 @@ class Localizer:
                radius: float | None = None, yaw_half_deg: float | None = None) -> list[Hypothesis]:
         """Hypotheses ranked best first: global (no ``centre_T``) over the region, or local
         within ``radius`` and ``±yaw_half_deg`` of ``centre_T``. Each survivor carries its
-        full NDT alignment."""
+        NDT alignment (``result``)."""
         o, m = self.o, self.map
         if len(prep.bev_xy) < 10:
             return []
         step = o.coarse_step_m
+        ystep = math.radians(o.coarse_yaw_deg)
         if centre_T is None:
             cand = m.drivable_xy
             if o.region is not None:
                 cand = cand[o.region.contains(m.level_to_map_xy(cand))]
-            yaws = np.arange(0.0, 2 * math.pi, math.radians(o.coarse_yaw_deg))
+            # one candidate per step × step block (the drivable cells are 1 m)
+            if len(cand):
+                _, first = np.unique(np.floor(cand / step).astype(np.int64), axis=0, return_index=True)
+                cand = cand[np.sort(first)]
+            yaws = np.arange(0.0, 2 * math.pi, ystep)
         else:
             cx, cy, cyaw = m.hypothesis_from_pose(centre_T, prep.T_level_lidar)
             r = radius or o.local_radius_m
-            gx = np.arange(-r, r + 1e-9, step * 0.5)
+            step = min(step, max(0.5, r / 6.0))   # a small search area gets a finer lattice
+            gx = np.arange(-r, r + 1e-9, step)
             grid = np.stack(np.meshgrid(gx, gx), axis=-1).reshape(-1, 2)
-            grid = grid[np.hypot(grid[:, 0], grid[:, 1]) <= r] + [cx, cy]
-            cand = grid
+            cand = grid[np.hypot(grid[:, 0], grid[:, 1]) <= r + 1e-9] + [cx, cy]
             yh = math.radians(yaw_half_deg if yaw_half_deg is not None else o.local_yaw_deg)
-            ystep = math.radians(o.coarse_yaw_deg) * 0.5
+            ystep = min(ystep, max(math.radians(1.0), yh / 8.0))
             yaws = cyaw + np.arange(-yh, yh + 1e-9, ystep)
         if len(cand) == 0:
             return []
-        # Level A: all candidates × all yaws on the coarse field.
-        la = m.levels[0]
-        scores = K.grid_scores(la.field, la.origin_xy, la.cell, prep.bev_xy, yaws, cand)
+        # Stage 0: every candidate × every yaw on the most blurred field (its blur covers the
+        # lattice spacing, so the true pose's nearest lattice point still scores high).
+        l0 = m.levels[0]
+        pts0 = prep.bev_xy[:: max(1, len(prep.bev_xy) // o.coarse_points)]
+        scores = K.grid_scores(l0.field, l0.origin_xy, l0.cell, pts0, yaws, cand)
         flat = scores.reshape(-1)
-        k = min(o.keep_coarse, flat.size)
+        k = min(o.keep_coarse * 4, flat.size)
         top = np.argpartition(-flat, k - 1)[:k]
         top = top[np.argsort(-flat[top])]
         yi, ci = np.unravel_index(top, scores.shape)
         seeds = np.column_stack([cand[ci], yaws[yi]])
-        seeds = _nms(seeds, flat[top], o.coarse_step_m * 1.5, math.radians(o.coarse_yaw_deg) * 1.5,
-                     o.keep_coarse)
-        # Levels B, C: local sub-grids on finer fields.
-        half_xy = step * 0.75
-        half_yaw = math.radians(o.coarse_yaw_deg) * 0.75
-        keeps = (o.keep_mid, o.keep_fine)
+        seeds = _nms(seeds, step * 1.5, ystep * 1.5, o.keep_coarse)
+        if self._debug is not None:
+            self._debug("coarse", seeds)
+        # Stages 1..: 5 × 5 × 5 sub-grids around each seed on sharper fields, halving the
+        # spacing each time.
+        half_xy, half_yaw = step * 0.75, ystep * 0.75
+        keeps = np.linspace(o.keep_coarse, o.keep_fine, len(m.levels)).astype(int)[1:]
         for lvl, keep in zip(m.levels[1:], keeps, strict=True):
-            n_xy = 5
-            n_yaw = 5
-            dx = np.linspace(-half_xy, half_xy, n_xy)
-            dyaw = np.linspace(-half_yaw, half_yaw, n_yaw)
+            dx = np.linspace(-half_xy, half_xy, 5)
+            dyaw = np.linspace(-half_yaw, half_yaw, 5)
             off = np.stack(np.meshgrid(dx, dx, dyaw, indexing="ij"), axis=-1).reshape(-1, 3)
             poses = (seeds[:, None, :] + off[None, :, :]).reshape(-1, 3)
             sc = K.pose_scores(lvl.field, lvl.origin_xy, lvl.cell, prep.bev_xy, poses)
             sc = sc.reshape(len(seeds), -1)
             best = np.argmax(sc, axis=1)
             seeds = poses.reshape(len(seeds), -1, 3)[np.arange(len(seeds)), best]
-            seed_scores = sc[np.arange(len(seeds)), best]
-            order = np.argsort(-seed_scores)
-            seeds, seed_scores = seeds[order], seed_scores[order]
-            seeds = _nms(seeds, seed_scores, 1.0, math.radians(5.0), keep)
-            half_xy /= (n_xy - 1) / 2
-            half_yaw /= (n_yaw - 1) / 2
-        # NDT score (coarse) of the survivors, then full alignment of the best few.
+            order = np.argsort(-sc[np.arange(len(seeds)), best])
+            seeds = _nms(seeds[order], max(0.5, half_xy), max(math.radians(2.0), half_yaw), int(keep))
+            half_xy, half_yaw = half_xy / 2, half_yaw / 2
+            if self._debug is not None:
+                self._debug(f"level {lvl.cell}", seeds)
+        # NDT score (coarse resolution) of the survivors, then alignment of the best few.
+        sub = prep.points_xyz[:: max(1, len(prep.points_xyz) // o.search_points)]
         hyps = []
         for x, y, yaw in seeds:
             T = m.pose_from_hypothesis(x, y, yaw, prep.T_level_lidar)
-            _tp, nv = self._score(prep.points_xyz, T)
+            _tp, nv = self._score(sub, T)
             hyps.append(Hypothesis(T, float("nan"), float(nv)))
         hyps.sort(key=lambda h: -h.ndt_score if np.isfinite(h.ndt_score) else np.inf)
-        out = []
-        for h in hyps[: o.keep_ndt]:
-            h.result = self._align(prep.points_xyz, h.T_map_lidar, search=True)
+        if self._debug is not None:
+            self._debug("ndt-score", hyps)
+        out: list[Hypothesis] = []
+        for h in hyps:
+            if len(out) >= o.keep_ndt:
+                break
+            h.result = self._align(sub, h.T_map_lidar, search=True)
             h.T_map_lidar = h.result.T_target_source
+            if any(_close(h.T_map_lidar, g.T_map_lidar, 0.3, 2.0) for g in out):
+                continue  # converged onto a pose we already have
             out.append(h)
-        out.sort(key=lambda h: -h.nvtl if np.isfinite(h.nvtl) else np.inf)
+        # Rank by NVTL at the coarse resolution: at 1 m a wrong pose where a few points fit
+        # well can out-score the truth (NVTL averages only points near a voxel); the coarse
+        # score rewards agreement of the whole structure.
+        for h in out:
+            h.rank_score = float(self._score(prep.points_xyz, h.T_map_lidar)[1])
+        out.sort(key=lambda h: -h.rank_score if np.isfinite(h.rank_score) else np.inf)
+        if out and len(sub) < len(prep.points_xyz):
+            # the winner's final figures with every point (comparable with tracking frames)
+            best = out[0]
+            best.result = self._align(prep.points_xyz, best.T_map_lidar)
+            best.T_map_lidar = best.result.T_target_source
         return out
 
     def _pick(self, hyps: list[Hypothesis], stamp_ns: int, *, global_: bool) -> tuple[Hypothesis | None, str]:
@@ -777,13 +808,13 @@ class Localizer:
                 continue
             # A distinct runner-up with a nearly equal score means we cannot tell them apart.
             for other in hyps[i + 1:]:
-                if not np.isfinite(other.nvtl):
+                if not (np.isfinite(other.rank_score) and np.isfinite(h.rank_score)):
                     continue
                 dist = float(np.linalg.norm(other.T_map_lidar[:3, 3] - h.T_map_lidar[:3, 3]))
                 ang = rotation_angle_deg(invert_T(h.T_map_lidar) @ other.T_map_lidar)
-                if (dist > 1.0 or ang > 5.0) and h.nvtl < self.o.ambiguity_ratio * other.nvtl:
+                if (dist > 1.0 or ang > 5.0) and h.rank_score < self.o.ambiguity_ratio * other.rank_score:
                     return None, (f"ambiguous: two poses {dist:.1f} m / {ang:.0f}° apart score "
-                                  f"{h.nvtl:.3f} and {other.nvtl:.3f}")
+                                  f"{h.rank_score:.3f} and {other.rank_score:.3f}")
             return h, ""
         if not hyps:
             return None, "no hypothesis (too few structure points in the scan or no drivable cell)"
@@ -798,10 +829,10 @@ class Localizer:
         self.index += 1
         pts = None if scan is None else scan.points_xyz
         prep = None
+        offsets = None if scan is None else scan.fields.get("time_offset_ns")
+        velocity = self.velocity if self.initialized else None
         if pts is not None and len(pts) >= self.o.min_points:
-            prep = prepare_scan(pts, self.o, self.rng,
-                                time_offset_ns=scan.fields.get("time_offset_ns"),
-                                velocity=self.velocity if self.initialized else None)
+            prep = prepare_scan(pts, self.o, self.rng, time_offset_ns=offsets, velocity=velocity)
             if len(prep.points_xyz) < self.o.min_points // 4:
                 prep = None
         if prep is None:
@@ -809,12 +840,43 @@ class Localizer:
                               f"empty frame ({0 if pts is None else len(pts)} points)")
         elif not self.initialized:
             fr = self._initialize(idx, stamp, prep)
+            if fr.state == "init" and offsets is not None and self.o.deskew:
+                self._init_pending = (scan, fr)
         else:
             fr = self._track(idx, stamp, prep)
+            can_deskew = self.o.deskew and offsets is not None
+            if (can_deskew and velocity is None and self.velocity is not None
+                    and fr.state in ("tracking", "recovered")):
+                # The first velocity is known only now: deskew this sweep (and the first
+                # one, whose result is revised in place) and align again.
+                self._redo_with_deskew(scan, fr)
+                if self._init_pending is not None:
+                    self._redo_with_deskew(*self._init_pending)
+                    s0, f0 = self._init_pending
+                    self.history = [(f0.stamp_ns, f0.T_map_lidar), (fr.stamp_ns, fr.T_map_lidar)]
+                    self._init_pending = None
+                else:
+                    self.history = [(fr.stamp_ns, fr.T_map_lidar)]
+                self.T_last = self.T_fix = fr.T_map_lidar
         fr.time_ms = (time.perf_counter() - t0) * 1e3
         if prep is not None:
             fr.n_points = len(prep.points_xyz)
         return fr
+
+    def _redo_with_deskew(self, scan: Scan, fr: FrameResult) -> None:
+        prep = prepare_scan(scan.points_xyz, self.o, self.rng,
+                            time_offset_ns=scan.fields.get("time_offset_ns"), velocity=self.velocity)
+        if len(prep.points_xyz) < self.o.min_points // 4:
+            return
+        res = self._align(prep.points_xyz, fr.T_map_lidar)
+        if self._gates(res, None, fr.stamp_ns, check_jump=False):
+            return
+        new = self._result(fr.index, fr.stamp_ns, res.T_target_source, fr.state, fr.source,
+                           fr.reason, res, None)
+        for name in ("T_map_lidar", "nvtl", "transform_probability", "fitness", "iterations",
+                     "converged", "degenerate", "covariance", "std_xyz_m", "std_rpy_deg"):
+            setattr(fr, name, getattr(new, name))
+        fr.reason = (fr.reason + "; " if fr.reason else "") + "re-aligned after deskew"
 
     def _bridge(self, idx: int, stamp: int, why: str) -> FrameResult:
         T = self.predict(stamp)
@@ -835,10 +897,19 @@ class Localizer:
         self.cov = self.cov + q
 
     def _accept(self, T: np.ndarray, stamp: int, res, *, update_velocity: bool) -> None:
-        if update_velocity and self.T_fix is not None and self.stamp_fix is not None:
-            dt = (stamp - self.stamp_fix) * 1e-9
-            if 1e-6 < dt <= 1.5:
-                self.velocity = log_se3(invert_T(self.T_fix) @ T) / dt
+        # Velocity over a window of consecutive tracked poses, not the last pair: a pair
+        # turns a pose error e into a velocity error e/dt, and that error, fed back through
+        # the deskew of the next sweep, makes the estimate oscillate and grow.
+        if not update_velocity:
+            self.history = []
+        self.history.append((stamp, T))
+        self.history = [(s, P) for s, P in self.history
+                        if (stamp - s) * 1e-9 <= self.o.velocity_window_s + 1e-6]
+        if len(self.history) >= 2:
+            s0, T0 = self.history[0]
+            dt = (stamp - s0) * 1e-9
+            if dt > 1e-6:
+                self.velocity = log_se3(invert_T(T0) @ T) / dt
         self.T_last, self.stamp_last = T, stamp
         self.T_fix, self.stamp_fix = T, stamp
         self.cov = np.asarray(res.covariance, float) if res is not None else self.cov
@@ -938,7 +1009,12 @@ def _std_xyz(cov) -> np.ndarray:
     return np.sqrt(np.clip(np.linalg.eigvalsh(c[:3, :3]), 0, None))
 
 
-def _nms(seeds: np.ndarray, scores: np.ndarray, dist_m: float, dyaw: float, keep: int) -> np.ndarray:
+def _close(A: np.ndarray, B: np.ndarray, dist_m: float, ang_deg: float) -> bool:
+    return (float(np.linalg.norm(A[:3, 3] - B[:3, 3])) < dist_m
+            and rotation_angle_deg(invert_T(A) @ B) < ang_deg)
+
+
+def _nms(seeds: np.ndarray, dist_m: float, dyaw: float, keep: int) -> np.ndarray:
     """Greedy non-maximum suppression of (x, y, yaw) seeds already sorted best first."""
     chosen: list[int] = []
     for i in range(len(seeds)):

@@ -15,6 +15,9 @@ API
     ``options.resolution``.
 ``score_pose(source_xyz, target_map, T_target_source, resolution=None, neighbor_search="DIRECT7")``
     → ``(transform_probability, nvtl)`` without optimising (multi-hypothesis scoring).
+``register_clouds(source_xyz, target_xyz, config=RegisterConfig())``
+    Voxel-filter both clouds, build the map, align: what ``v2imap register`` runs. Its
+    ``timings_ms`` has ``voxel_ms``, ``map_build_ms`` and ``align_ms``.
 
 Model and score (PCL's; ``../shared/anchors/registration/NDT_NOTES.md``): per-voxel unbiased
 covariance, at least ``min_points_per_voxel`` (6) points, eigenvalues clamped to
@@ -41,12 +44,21 @@ Convergence and health, one documented test each:
   score (Autoware), bounded by -d1 (2.217 at 1 m); ``fitness`` = mean squared distance of
   those points to the nearest neighbour-voxel *mean* (m²; not PCL's nearest-point fitness,
   which needs the raw target); ``inlier_ratio`` = fraction of points with a neighbour.
-* ``hessian``: Hessian of the score (negative definite at a clean optimum, PCL's sign);
+* ``hessian``: Hessian of the score at the last Newton iterate (within the epsilons of the
+  final pose; negative definite at a clean optimum, PCL's sign);
   ``covariance`` = (-hessian)^-1, the Laplace approximation treating the score as a
   log-likelihood (eigenvalues floored at 1e-9 of the largest so it always exists).
-* ``degenerate``: with rotations scaled by the RMS lever arm L of the matched points
-  (so metres compare with metres), the smallest / largest eigenvalue of -hessian is below
-  ``degeneracy_ratio``; ``degenerate_direction`` is that eigenvector in (τ, ω) units, unit norm.
+* ``degenerate``: the translation information left after the rotation is optimised out
+  (Schur complement ``A - B C^-1 B^T`` of -hessian = [[A, B], [B^T, C]]) has a smallest /
+  largest eigenvalue ratio (``degeneracy``) below ``degeneracy_ratio`` (0.05). NDT's
+  eigenvalue clamp keeps in-plane curvature at ~1/100 of the normal one, so a corridor
+  measures ~0.02 along its axis and a flat field ~0.005, against 0.3-0.5 for a street
+  scene or the HDL-32 pair. ``degenerate_direction`` is that eigenvector plus the rotation
+  that best compensates it, a unit (τ, ω) 6-vector. ``rotation_degeneracy`` is the same ratio
+  for rotations (informational: it depends on the scene's extent along each axis).
+  At the final resolution the Newton steps leave such degenerate translation directions out
+  (solution remapping, Zhang, Kaess & Singh 2016): the pose keeps its coarse-level value
+  there instead of wandering along a flat score, and ``covariance`` shows how little is known.
 
 Reductions are in fixed chunks summed in order, so results do not depend on ``num_threads``.
 """
@@ -64,7 +76,7 @@ from ..errors import InputError, RegistrationError, UsageError
 from .voxel_gaussians import VoxelLevel
 
 __all__ = ["NdtOptions", "NdtMap", "RegistrationResult", "ndt_align", "score_pose",
-           "gauss_constants", "NEIGHBOR_SEARCHES"]
+           "gauss_constants", "NEIGHBOR_SEARCHES", "RegisterConfig", "register_clouds"]
 
 NEIGHBOR_SEARCHES = ("DIRECT1", "DIRECT7", "DIRECT26", "RADIUS")
 MIN_SOURCE_POINTS = 10
@@ -86,13 +98,14 @@ class NdtOptions:
     max_rotation_step: float = 0.25          # rad per Newton step
     line_search: bool = True                 # backtracking Armijo line search on each step
     max_line_search_trials: int = 10
+    full_step_below: float = 0.02            # steps under this (x resolution m, rad) skip the line search
     outlier_ratio: float = 0.55
     min_points_per_voxel: int | None = None  # None = the map's (6 unless built otherwise)
     eigenvalue_ratio: float | None = None    # None = the map's (0.01 unless built otherwise)
     coarse_max_points: int = 4000            # source points used at coarse levels (stride subsample)
     min_overlap: float = 0.1                 # fraction of source points near a map voxel
     min_nvtl_ratio: float = 0.15             # NVTL / (-d1) below this: not a plausible pose
-    degeneracy_ratio: float = 1e-3           # scaled Hessian eigenvalue ratio below this: degenerate
+    degeneracy_ratio: float = 0.05           # translation information ratio below this: degenerate
     num_threads: int | None = None           # numba threads; None = numba's default
 
     def levels(self) -> list[float]:
@@ -139,7 +152,8 @@ class RegistrationResult:
     hit_max_iterations: bool = False
     inlier_ratio: float = 0.0
     nvtl_ratio: float = 0.0
-    degeneracy: float = 0.0          # smallest / largest eigenvalue of the scaled -hessian
+    degeneracy: float = 0.0          # translation information ratio (see module docstring)
+    rotation_degeneracy: float = 0.0  # the same for rotations (lever-arm dependent, not flagged)
     iterations_per_level: dict[str, int] = field(default_factory=dict)
     resolution: float = 0.0
     neighbor_search: str = ""
@@ -324,23 +338,54 @@ def _newton_direction(g: np.ndarray, H: np.ndarray):
     return step, float(lam[0] / top)
 
 
+def _remap_degenerate(step: np.ndarray, g: np.ndarray, H: np.ndarray, ratio: float) -> np.ndarray:
+    """Remove from a Newton step its part along translation directions whose information ratio
+    (Schur complement, see ``_degeneracy``) is below ``ratio`` (solution remapping, Zhang,
+    Kaess & Singh 2016): along them the score is flat up to voxel-boundary noise, so Newton
+    would wander instead of converging."""
+    Hf = -0.5 * (H + H.T)
+    A, B, C = Hf[:3, :3], Hf[:3, 3:], Hf[3:, 3:]
+    try:
+        Cinv_Bt = np.linalg.solve(C, B.T)
+    except np.linalg.LinAlgError:
+        return step
+    lt, Vt = np.linalg.eigh(0.5 * ((A - B @ Cinv_Bt) + (A - B @ Cinv_Bt).T))
+    if lt[2] <= 0 or lt[0] <= 0:
+        return step
+    for i in range(3):
+        if lt[i] / lt[2] >= ratio:
+            break
+        d = np.concatenate([Vt[:, i], -Cinv_Bt @ Vt[:, i]])
+        dHd = float(d @ Hf @ d)
+        if dHd > 0:
+            step = step - d * (float(d @ Hf @ step) / dHd)
+    return step
+
+
 def _optimise_level(ev: _Evaluator, T: np.ndarray, opts: NdtOptions, eps_t: float, eps_r: float,
-                    max_step: float):
-    """Newton iterations at one level. Returns (T, iterations, step_converged, failure)."""
+                    max_step: float, remap: bool = False):
+    """Newton iterations at one level.
+
+    Returns (T, iterations, step_converged, failure, H) with H the score Hessian at the last
+    iterate (for a converged run: before the final sub-tolerance step, i.e. within the
+    epsilons of T; re-evaluating it there would change nothing but the time)."""
     score, g, H, nb = ev.derivatives(T)
     if nb == 0:
-        return T, 0, False, "no source point lies near a map voxel"
+        return T, 0, False, "no source point lies near a map voxel", H
     its = 0
+    stalls = 0
     failure = ""
     while its < opts.max_iterations:
         step, lam_rel = _newton_direction(g, H)
+        if remap and lam_rel > 0:
+            step = _remap_degenerate(step, g, H, opts.degeneracy_ratio)
         nt = float(np.linalg.norm(step[:3]))
         nr = float(np.linalg.norm(step[3:]))
         if nt < eps_t and nr < eps_r and lam_rel > -1e-3:
             # the remaining Newton step is below the tolerances: take it and stop
             T = _apply(T, step)
             its += 1
-            return T, its, True, ""
+            return T, its, True, "", H
         scale = min(1.0, max_step / max(nt, 1e-300), opts.max_rotation_step / max(nr, 1e-300))
         step = step * scale
         f0 = -score
@@ -348,8 +393,13 @@ def _optimise_level(ev: _Evaluator, T: np.ndarray, opts: NdtOptions, eps_t: floa
         its += 1
         T_try = _apply(T, step)
         s_try, g_try, H_try, nb_try = ev.derivatives(T_try)
-        if not opts.line_search or -s_try <= f0 + 1e-4 * slope:
+        # Small steps are taken as Newton proposes them: near the optimum Newton converges
+        # quadratically, while the score's small jumps (points changing voxels) would make a
+        # line search cut the step to nothing and stall short of the optimum.
+        small = nt * scale <= opts.full_step_below * ev.res and nr * scale <= opts.full_step_below
+        if not opts.line_search or small or -s_try <= f0 + 1e-4 * slope:
             T, score, g, H = T_try, s_try, g_try, H_try
+            stalls = 0
             continue
         alpha = 1.0
         f_try = -s_try
@@ -366,10 +416,40 @@ def _optimise_level(ev: _Evaluator, T: np.ndarray, opts: NdtOptions, eps_t: floa
         if not accepted:
             failure = (f"the line search found no better pose along the Newton step "
                        f"({nt:.3g} m, {math.degrees(nr):.3g} deg)")
-            return T, its, False, failure
+            return T, its, False, failure, H
+        # a move below the tolerances while Newton asks for more: the score is not smooth here
+        # (points changing voxels); a few of these in a row and more iterations cannot help
+        stalls = stalls + 1 if alpha * nt < eps_t and alpha * nr < eps_r else 0
         T = T_try
         score, g, H, nb = ev.derivatives(T)
-    return T, its, False, failure
+        if stalls >= 3:
+            failure = (f"stalled: the line search keeps cutting the Newton step "
+                       f"({nt:.3g} m, {math.degrees(nr):.3g} deg) to nothing; the score is not "
+                       f"smooth here (a degenerate scene or points on voxel boundaries)")
+            return T, its, False, failure, H
+    return T, its, False, failure, H
+
+
+def _degeneracy(Hf: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """Translation and rotation information ratios (Schur complements of -hessian) and the
+    least-constrained direction: a translation eigenvector with the rotation that best
+    compensates it, as a unit (τ, ω) 6-vector with its largest component positive."""
+    A, B, C = Hf[:3, :3], Hf[:3, 3:], Hf[3:, 3:]
+    try:
+        St = A - B @ np.linalg.solve(C, B.T)
+        Sr = C - B.T @ np.linalg.solve(A, B)
+    except np.linalg.LinAlgError:
+        return 0.0, 0.0, np.zeros(6)
+    lt, Vt = np.linalg.eigh(0.5 * (St + St.T))
+    lr = np.linalg.eigvalsh(0.5 * (Sr + Sr.T))
+    ratio_t = float(max(lt[0], 0.0) / lt[2]) if lt[2] > 0 else 0.0
+    ratio_r = float(max(lr[0], 0.0) / lr[2]) if lr[2] > 0 else 0.0
+    v = Vt[:, 0]
+    direction = np.concatenate([v, -np.linalg.solve(C, B.T @ v)])
+    direction /= max(float(np.linalg.norm(direction)), 1e-300)
+    if direction[int(np.argmax(np.abs(direction)))] < 0:
+        direction = -direction
+    return ratio_t, ratio_r, direction
 
 
 def _subsample(src: np.ndarray, max_points: int) -> np.ndarray:
@@ -442,6 +522,7 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
     failure = ""
     step_conv = False
     hit_cap = False
+    H = np.zeros((6, 6))
     with _Threads(opts.num_threads):
         for li, (r, lvl) in enumerate(zip(levels, lvls)):
             final = li == len(levels) - 1
@@ -452,18 +533,18 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
             ev = _Evaluator(s, lvl, opts.neighbor_search, opts.outlier_ratio)
             f = 1.0 if final else opts.coarse_epsilon_factor * r / opts.resolution
             max_step = opts.max_step if opts.max_step is not None else r
-            T, its, conv, why = _optimise_level(ev, T, opts, opts.transformation_epsilon * f,
-                                                opts.rotation_epsilon * f, max_step)
+            T, its, conv, why, H_last = _optimise_level(ev, T, opts, opts.transformation_epsilon * f,
+                                                opts.rotation_epsilon * f, max_step,
+                                                remap=final and opts.degeneracy_ratio > 0)
             per_level[f"{r:g}"] = its
             total_its += its
             if final:
                 step_conv = conv
                 hit_cap = not conv and not why and its >= opts.max_iterations
                 failure = why
-        # final figures at the final level, all source points
-        ev = _Evaluator(src, lvls[-1], opts.neighbor_search, opts.outlier_ratio)
-        score, g, H, nb = ev.derivatives(T)
-        _, nvtl_sum, nb2, sq_sum, lever2 = ev.metrics(T)
+                H = H_last
+        # final figures at the final level, all source points (ev is the final level's)
+        score, nvtl_sum, nb2, sq_sum, _ = ev.metrics(T)
     t_end = time.perf_counter()
 
     n = len(src)
@@ -477,16 +558,7 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
     lam, V = np.linalg.eigh(Hf)
     top = max(float(np.max(np.abs(lam))), 1e-300)
     cov = V @ np.diag(1.0 / np.maximum(lam, 1e-9 * top)) @ V.T
-    L = math.sqrt(lever2 / nb2) if nb2 else 1.0
-    D = np.diag([1.0, 1.0, 1.0, 1.0 / L, 1.0 / L, 1.0 / L])
-    lam_n, V_n = np.linalg.eigh(D @ Hf @ D)
-    top_n = max(float(lam_n[-1]), 1e-300)
-    degeneracy = float(max(lam_n[0], 0.0) / top_n)
-    direction = D @ V_n[:, 0]
-    direction /= max(np.linalg.norm(direction), 1e-300)
-    k = int(np.argmax(np.abs(direction)))
-    if direction[k] < 0:
-        direction = -direction  # deterministic sign
+    degeneracy, rot_degeneracy, direction = _degeneracy(Hf)
     degenerate = degeneracy < opts.degeneracy_ratio
 
     reason = ""
@@ -513,6 +585,7 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
         timings_ms={"align_ms": (t_end - t_levels) * 1e3, "levels_ms": (t_levels - t_start) * 1e3},
         step_converged=bool(step_conv), hit_max_iterations=bool(hit_cap),
         inlier_ratio=float(inlier), nvtl_ratio=float(nvtl_ratio), degeneracy=degeneracy,
+        rotation_degeneracy=rot_degeneracy,
         iterations_per_level=per_level, resolution=float(levels[-1]),
         neighbor_search=opts.neighbor_search, num_source_points=n)
 
@@ -533,3 +606,53 @@ def score_pose(source_xyz: np.ndarray, target_map: NdtMap, T_target_source: np.n
     ev = _Evaluator(src, target_map.level(r), neighbor_search, outlier_ratio)
     score, nvtl_sum, nb, _, _ = ev.metrics(T)
     return float(score / len(src)), float(nvtl_sum / nb) if nb else 0.0
+
+
+@dataclass(frozen=True)
+class RegisterConfig:
+    """``v2imap register``: voxel filter, map and alignment settings of one pairwise run."""
+
+    voxel: float | None = 0.1          # m, centroid voxel filter on both clouds; None/0 = off
+    init_T_target_source: tuple[tuple[float, ...], ...] = tuple(map(tuple, np.eye(4)))
+    options: NdtOptions = field(default_factory=NdtOptions)
+
+
+def register_clouds(source_xyz: np.ndarray, target_xyz: np.ndarray,
+                    config: RegisterConfig | None = None) -> tuple[RegistrationResult, dict]:
+    """Voxel-filter, build the NDT map of the target, align the source to it.
+
+    Returns the result (its ``timings_ms`` adds ``voxel_ms`` and ``map_build_ms``) and a dict of
+    input figures (points before/after the filter, map voxels)."""
+    from ..filters import voxel_grid
+    from ..scan import Scan
+
+    cfg = config or RegisterConfig()
+    cfg.options.validate()
+    src = _check_points(source_xyz, "source cloud")
+    tgt = _check_points(target_xyz, "target cloud")
+    if len(tgt) < MIN_SOURCE_POINTS:
+        raise RegistrationError(f"the target cloud has {len(tgt)} points; NDT needs at least "
+                                f"{MIN_SOURCE_POINTS} (check the file and the crop)")
+    if len(src) < MIN_SOURCE_POINTS:  # before filtering: the same message as ndt_align's
+        raise RegistrationError(f"the source cloud has {len(src)} points; NDT needs at least "
+                                f"{MIN_SOURCE_POINTS} (check the voxel size and crop)")
+    t0 = time.perf_counter()
+    if cfg.voxel:
+        src_f = voxel_grid(Scan(src), cfg.voxel).points_xyz
+        tgt_f = voxel_grid(Scan(tgt), cfg.voxel).points_xyz
+    else:
+        src_f, tgt_f = src, tgt
+    t1 = time.perf_counter()
+    target_map = NdtMap.build(tgt_f, cfg.options.resolution,
+                              min_points_per_voxel=cfg.options.min_points_per_voxel or 6,
+                              eigenvalue_ratio=cfg.options.eigenvalue_ratio or 0.01)
+    target_map.prepare(cfg.options)
+    t2 = time.perf_counter()
+    result = ndt_align(src_f, target_map, init_T_target_source=np.array(cfg.init_T_target_source),
+                       options=cfg.options)
+    result.timings_ms = {"voxel_ms": (t1 - t0) * 1e3, "map_build_ms": (t2 - t1) * 1e3,
+                         **result.timings_ms}
+    info = {"source_points": len(src), "target_points": len(tgt),
+            "source_points_filtered": len(src_f), "target_points_filtered": len(tgt_f),
+            "map_voxels": target_map.num_voxels}
+    return result, info

@@ -1,1 +1,70 @@
-"""The built-in synthetic intersection with exact ground truth."""
+"""The built-in synthetic intersection with exact ground truth.
+
+Stable API (import from ``v2imap.sim``)::
+
+    from v2imap.sim import (build_intersection, build_scenario, simulate_scan, simulate_sweep,
+                            render_image, static_scene_points, HDL32E, VLP16, Scene, SceneMesh)
+
+    scn = build_scenario(seed=0, frames=30)          # static scene + traffic + both rigs
+    st = int(scn.stamps_ns[5])                       # frame stamps: T0_NS + i * 100 ms
+    # roadside HDL-32E (static mount with millimetre sway), exact pose at the stamp
+    T_rs = scn.roadside_T_world_lidar(st)
+    scan = simulate_scan(scn.scene_at(st), T_rs, HDL32E, rng, stamp_ns=st,
+                         frame_id="roadside_lidar")
+    # vehicle VLP-16 driving through; motion during the sweep from the pose one period later;
+    # the ego's own body (track id 0) is left out of its own sensors' view
+    T0, T1 = scn.vehicle_T_world_lidar(st), scn.vehicle_T_world_lidar(st + VLP16.period_ns)
+    vscan = simulate_scan(scn.scene_at(st, exclude_track_ids=(0,)), T0, VLP16, rng,
+                          stamp_ns=st, T_world_lidar_end=T1, frame_id="vehicle_lidar")
+    scn.lidar_trajectory("roadside" | "vehicle") -> Trajectory (exact poses at frame stamps)
+    scn.world_boxes(st) -> list[Box3D]  (world frame, track_id, label, extra["role"],
+                                         extra["velocity_xyz"])
+    scn.states(st) -> list[ObjectState] (T_world_object, velocity)
+    scn.roadside / scn.vehicle -> Rig (lidar_model, camera: CameraModel, T_camera_lidar,
+                                       lidar_frame, camera_frame)
+    points, reflectivity = static_scene_points(scn.scene, spacing=0.2)   # to score maps
+    render = render_image(scene, camera_model, T_world_camera, rng=rng)  # .image (H,W,3) rgb8
+
+Generic pieces (any scene, e.g. the calibration helper's checkerboard room):
+
+* ``SceneMesh(name, vertices, triangles, color=, reflectivity=, color_fn=, reflectivity_fn=,
+  kind=, label=, track_id=, T_world_local=)``: texture callbacks take points in the mesh's local
+  frame (``T_world_local``; identity for static scenery, so world coordinates) and return
+  rgb (N,3) in [0,1] / reflectivity (N,) in [0,1].
+* ``Scene(meshes)``; ``scene.with_meshes(extra)`` layers more meshes over a scene whose
+  ray-casting structure is built once (``scene.caster()`` -> ``RayCaster``).
+* ``simulate_sweep(...)`` = ``simulate_scan`` plus per-point ``mesh_index`` and ``track_id``.
+* ``render_image(scene, camera, T_world_camera, options=RenderOptions(aa=4, ...), rng=)``
+  -> ``Render(image, mesh_index, depth)``; pixel centres at integer coordinates.
+* ``deskew_scan(scan, T_world_start, T_world_end, period_ns)``: points of a moving sensor's
+  sweep into its frame at the sweep start (exact with ground-truth poses).
+
+Ground truth per sensor: :mod:`v2imap.sim.groundtruth` (boxes in the sensor frame with
+occlusion 0–3 from the ray-cast visible fraction of each object's surface, camera truncation
+and 2D boxes). Writing a recording + ground truth folder: :func:`v2imap.sim.recording.simulate`.
+
+Conventions: world frame x east, y north, z up, origin at the centre of the crossing, road at
+z = 0. LiDAR frames x forward, y left, z up; camera frames optical (x right, y down, z forward).
+Stamps are int64 ns; a sweep's stamp is its start and ``time_offset_ns`` runs 0..period.
+Traffic is posed at the frame stamp for the whole sweep (so each object's points fit its box
+exactly); only the sensor's own motion is swept.
+"""
+
+from .camera import Render, RenderOptions, pixel_rays, render_image, undistort_pixels
+from .lidar import HDL32E, VLP16, LidarModel, LidarSweep, deskew_scan, simulate_scan, simulate_sweep
+from .raycast import Hits, RayCaster
+from .scene import (IntersectionLayout, Scene, SceneMesh, box_mesh, build_intersection,
+                    cylinder_mesh, merge_parts, prism_mesh, sample_surface, sphere_mesh,
+                    static_scene_points)
+from .traffic import (T0_NS, Actor, ObjectState, Rig, Scenario, build_scenario, default_camera,
+                      roadside_pose, scenario, vehicle_trajectory)
+
+__all__ = [
+    "Render", "RenderOptions", "pixel_rays", "render_image", "undistort_pixels",
+    "HDL32E", "VLP16", "LidarModel", "LidarSweep", "deskew_scan", "simulate_scan", "simulate_sweep",
+    "Hits", "RayCaster",
+    "IntersectionLayout", "Scene", "SceneMesh", "box_mesh", "build_intersection", "cylinder_mesh",
+    "merge_parts", "prism_mesh", "sample_surface", "sphere_mesh", "static_scene_points",
+    "T0_NS", "Actor", "ObjectState", "Rig", "Scenario", "build_scenario", "default_camera",
+    "roadside_pose", "scenario", "vehicle_trajectory",
+]

@@ -127,15 +127,15 @@ def _board_pose_lidar(rng: np.random.Generator, cfg: CalibScenarioConfig, rng_ra
     r = rng.uniform(*rng_range)
     cam = T_lidar_camera[:3, 3]
     # aim inside the camera's field of view: azimuth/elevation of the board centre seen from it
-    half_h = np.arctan2(cfg.width / 2, cfg.fx) * 0.55
-    half_v = np.arctan2(cfg.height / 2, cfg.fy) * 0.45
+    half_h = np.arctan2(cfg.width / 2, cfg.fx) * 0.8
+    half_v = np.arctan2(cfg.height / 2, cfg.fy) * 0.7
     az, el = rng.uniform(-half_h, half_h), rng.uniform(-half_v, half_v)
     cam_dir = T_lidar_camera[:3, :3] @ np.array([np.tan(az), np.tan(el), 1.0])
     centre = cam + r * cam_dir / np.linalg.norm(cam_dir)
     # board frame: z into the board (away from the camera), x along rows, y down the columns
     to_cam = cam - centre
     to_cam /= np.linalg.norm(to_cam)
-    yaw, pitch = rng.uniform(-40, 40), rng.uniform(-25, 25)
+    yaw, pitch = rng.uniform(-50, 50), rng.uniform(-35, 35)
     roll = (45.0 if tilted else 0.0) + rng.uniform(-8, 8)
     z_axis = -to_cam
     z_axis = _rot("z", np.radians(yaw)) @ _rot("y", np.radians(pitch)) @ z_axis
@@ -278,20 +278,28 @@ def simulate_calibration(cfg: CalibScenarioConfig = CalibScenarioConfig()) -> Ca
     renderer = _Renderer(camera, cfg.supersample) if cfg.render_images else None
     views: list[CalibView] = []
     n_tilted = int(round(cfg.tilted_fraction * cfg.n_views))
+    elev, _ = lidar_beams(cfg.lidar)
+    el_spacing = float(np.radians(np.median(np.diff(elev))))
     tries = 0
     while len(views) < cfg.n_views:
         tries += 1
         if tries > 5000:
             raise RuntimeError("could not place the board in view; widen the camera or ranges")
-        tilted = len(views) < n_tilted
-        # spread ranges evenly so each run covers 3-8 m
+        # spread ranges evenly so each run covers min..max range
         k = len(views)
         lo = cfg.min_range + (cfg.max_range - cfg.min_range) * ((k * 0.618) % 1.0) * 0.9
+        # what a careful user does: the board turned 45° (diamond) wherever upright it would
+        # be cut by too few rings, otherwise upright and tilted in the configured share
+        upright_rings = min(board.plate_size) / (lo * el_spacing)
+        tilted = upright_rings < 7.5 or len(views) < n_tilted
         T_lidar_board = _board_pose_lidar(rng, cfg, (lo, min(lo + 0.6, cfg.max_range)), tilted,
                                           T_lidar_camera)
         T_camera_board = T_camera_lidar @ T_lidar_board
         plate_lidar = board.plate_corners() @ T_lidar_board[:3, :3].T + T_lidar_board[:3, 3]
         if plate_lidar[:, 2].min() < -cfg.lidar_height + 0.3:   # keep the board off the ground
+            continue
+        el = np.degrees(np.arctan2(plate_lidar[:, 2], np.hypot(plate_lidar[:, 0], plate_lidar[:, 1])))
+        if el.min() < elev[0] + 0.5 or el.max() > elev[-1] - 0.5:  # inside the LiDAR's beams
             continue
         if not _visible(camera, T_camera_board, board, 10.0):
             continue

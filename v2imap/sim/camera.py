@@ -29,7 +29,7 @@ class RenderOptions:
     noise in grey levels; ``sun_dir``: direction *towards* the sun in the world frame."""
 
     aa: int = 4
-    edge_threshold: float = 0.02
+    edge_threshold: float = 0.08
     noise_sigma: float = 1.0
     ambient: float = 0.45
     diffuse: float = 0.65
@@ -78,28 +78,63 @@ def undistort_pixels(camera: CameraModel, pixels_uv: np.ndarray) -> np.ndarray:
     return np.stack([x, y], axis=1)
 
 
+_GRID_STEP = 4  # exact undistortion on a coarse grid; bilinear in between (error < 1e-3 px)
+
+
 @lru_cache(maxsize=8)
+def _coarse_grid(key: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    K, dist, width, height, model = key
+    cam = CameraModel(np.array(K).reshape(3, 3), np.array(dist), width, height, model)
+    us = np.arange(-_GRID_STEP, width + 2 * _GRID_STEP, _GRID_STEP, dtype=np.float64)
+    vs = np.arange(-_GRID_STEP, height + 2 * _GRID_STEP, _GRID_STEP, dtype=np.float64)
+    u, v = np.meshgrid(us, vs)
+    xy = undistort_pixels(cam, np.stack([u.ravel(), v.ravel()], axis=1)).reshape(len(vs), len(us), 2)
+    return us, vs, xy
+
+
+def _key(camera: CameraModel) -> tuple:
+    return (tuple(camera.K.ravel()), tuple(camera.dist.ravel()), int(camera.width),
+            int(camera.height), camera.model)
+
+
+def _interp_dirs(camera: CameraModel, uv: np.ndarray) -> np.ndarray:
+    us, vs, xy = _coarse_grid(_key(camera))
+    fu = (uv[:, 0] - us[0]) / _GRID_STEP
+    fv = (uv[:, 1] - vs[0]) / _GRID_STEP
+    iu = np.clip(np.floor(fu).astype(np.int64), 0, len(us) - 2)
+    iv = np.clip(np.floor(fv).astype(np.int64), 0, len(vs) - 2)
+    au, av = (fu - iu)[:, None], (fv - iv)[:, None]
+    p = ((1 - au) * (1 - av) * xy[iv, iu] + au * (1 - av) * xy[iv, iu + 1]
+         + (1 - au) * av * xy[iv + 1, iu] + au * av * xy[iv + 1, iu + 1])
+    d = np.column_stack([p, np.ones(len(p))])
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+@lru_cache(maxsize=4)
 def _grid_dirs(key: tuple) -> np.ndarray:
     K, dist, width, height, model = key
     cam = CameraModel(np.array(K).reshape(3, 3), np.array(dist), width, height, model)
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
-    return _dirs(cam, np.stack([u.ravel(), v.ravel()], axis=1))
-
-
-def _dirs(camera: CameraModel, uv: np.ndarray) -> np.ndarray:
-    xy = undistort_pixels(camera, uv)
-    d = np.column_stack([xy, np.ones(len(xy))])
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
+    return _interp_dirs(cam, np.stack([u.ravel(), v.ravel()], axis=1))
 
 
 def pixel_rays(camera: CameraModel, pixels_uv: np.ndarray | None = None) -> np.ndarray:
     """Unit ray directions in the camera frame (z forward) through pixel positions, or through
-    every pixel centre (row-major, (H*W,3)) when ``pixels_uv`` is None (cached)."""
+    every pixel centre (row-major, (H*W,3)) when ``pixels_uv`` is None (cached). Positions
+    outside the image by more than a few pixels are undistorted exactly."""
     if pixels_uv is None:
-        key = (tuple(camera.K.ravel()), tuple(camera.dist.ravel()), int(camera.width),
-               int(camera.height), camera.model)
-        return _grid_dirs(key)
-    return _dirs(camera, pixels_uv)
+        return _grid_dirs(_key(camera))
+    uv = np.asarray(pixels_uv, dtype=np.float64).reshape(-1, 2)
+    inside = ((uv[:, 0] >= -_GRID_STEP) & (uv[:, 0] <= camera.width + _GRID_STEP)
+              & (uv[:, 1] >= -_GRID_STEP) & (uv[:, 1] <= camera.height + _GRID_STEP))
+    if inside.all():
+        return _interp_dirs(camera, uv)
+    out = np.empty((len(uv), 3))
+    out[inside] = _interp_dirs(camera, uv[inside])
+    xy = undistort_pixels(camera, uv[~inside])
+    d = np.column_stack([xy, np.ones(len(xy))])
+    out[~inside] = d / np.linalg.norm(d, axis=1, keepdims=True)
+    return out
 
 
 def _shade(caster: RayCaster, origin: np.ndarray, d_world: np.ndarray,

@@ -12,7 +12,7 @@ from ..scan import Scan
 from .raycast import RayCaster
 from .scene import Scene
 
-__all__ = ["LidarModel", "HDL32E", "VLP16", "LidarSweep", "simulate_scan", "simulate_sweep",
+__all__ = ["LidarModel", "HDL32E", "VLP16", "LidarSweep", "simulate_scan", "simulate_sweep", "deskew_scan",
            "sweep_poses"]
 
 
@@ -151,3 +151,16 @@ def simulate_scan(scene: Scene | RayCaster, T_world_lidar: np.ndarray, model: Li
     """Like :func:`simulate_sweep`, the scan only."""
     return simulate_sweep(scene, T_world_lidar, model, rng, stamp_ns=stamp_ns,
                           T_world_lidar_end=T_world_lidar_end, frame_id=frame_id).scan
+
+
+def deskew_scan(scan: Scan, T_world_start: np.ndarray, T_world_end: np.ndarray,
+                period_ns: int) -> Scan:
+    """Express every point of a moving sensor's sweep in the sensor frame at the sweep start,
+    from each point's ``time_offset_ns`` and the poses at the start and one ``period_ns``
+    later (slerp / lerp in between, as the simulator moved it)."""
+    frac = scan.fields["time_offset_ns"].astype(np.float64) / float(period_ns)
+    R, t = sweep_poses(np.asarray(T_world_start, float), np.asarray(T_world_end, float), frac)
+    world = np.einsum("nij,nj->ni", R, scan.points_xyz) + t
+    T0 = np.asarray(T_world_start, float)
+    local = (world - T0[:3, 3]) @ T0[:3, :3]
+    return Scan(local, scan.stamp_ns, scan.frame_id, dict(scan.fields))

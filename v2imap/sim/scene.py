@@ -62,8 +62,11 @@ class SceneMesh:
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64).reshape(-1, 3)
         self.triangles = np.ascontiguousarray(self.triangles, dtype=np.int32).reshape(-1, 3)
         self.T_world_local = np.asarray(self.T_world_local, dtype=np.float64).reshape(4, 4)
+        self._identity = bool(np.array_equal(self.T_world_local, np.eye(4)))
 
     def to_local(self, points_world: np.ndarray) -> np.ndarray:
+        if self._identity:
+            return points_world
         R, t = self.T_world_local[:3, :3], self.T_world_local[:3, 3]
         return (points_world - t) @ R
 

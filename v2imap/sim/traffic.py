@@ -438,7 +438,8 @@ def build_scenario(seed: int = 0, frames: int = 30, *, rate_hz: float = 10.0,
     # centre of the crossing
     lx, ly, lz, yaw = scene.meta["rsu_mount"]
     T_world_mount = T_from_xyzrpy(lx, ly, lz, 0.0, 0.0, yaw)
-    T_mount_lidar = T_from_xyzrpy(0.0, 0.0, 0.0, 0.0, np.radians(6.0), 0.0)
+    # level (z up), so yaw-only boxes are exact in the LiDAR frame
+    T_mount_lidar = np.eye(4)
     T_mount_camera = T_from_xyzrpy(0.05, 0.25, 0.35, 0.0, np.radians(16.0), np.radians(-8.0)) @ T_OPTICAL_FROM_BODY.T
     roadside = Rig("roadside", HDL32E, "roadside_lidar", default_camera("roadside_camera"),
                    T_mount_lidar, T_mount_camera)

@@ -1,0 +1,268 @@
+#!/usr/bin/env python3
+"""NDT engine benchmark on the real HDL-32 pair, beside the registration anchors.
+
+    .venv/bin/python bench/bench_ndt.py [--rounds 3] [--repeats 10] [--quick]
+
+Same data and settings as ``../shared/anchors/registration`` (REFERENCE.md): voxel 0.1 m on
+both clouds, NDT resolution 1.0 m, identity start, then the perturbed starts p1 (+1 m, +0.5 m,
++5° yaw) and p2 (+3 m, +15° yaw) applied to the anchors' consensus pose, then a basin sweep
+x 0.5–4 m × yaw 10–30°.
+
+Baselines are measured in the same run, in interleaved rounds, each library in its own
+process through the anchors' harness ``py_anchors.py`` (two OpenMP runtimes in one process
+distort each other's timings, see the anchors' README): small_gicp GICP / VGICP (1 and 2
+threads) and Open3D ICP point-to-plane. PCL (pcl::NormalDistributionsTransform and ndt_omp)
+is not installed on this machine, so its rows are copied from REFERENCE.md and marked so.
+
+Timings: ``median ms`` is the alignment call with the target structure prebuilt (our NdtMap
+with its coarse levels; small_gicp's KD-tree/covariances/voxel map), median over repeats,
+then median over rounds; ``x GICP`` is the median over rounds of the same-round ratio to
+small_gicp GICP single-threaded. The machine is shared and noisy: trust ratios, not ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+SHARED = Path(os.environ.get("V2IMAP_SHARED", REPO.parent / "shared"))
+DATA = SHARED / "data" / "hdl32_pair"
+ANCHORS = SHARED / "anchors" / "registration"
+
+from v2imap.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg  # noqa: E402
+from v2imap.io.clouds import read_cloud  # noqa: E402
+from v2imap.maps.ndt import NdtMap, NdtOptions, ndt_align  # noqa: E402
+
+REFERENCE_ROWS = [  # REFERENCE.md, not measured here (PCL is not installed)
+    ("PCL 1.13 NDT", 1, 312, "0.210 m / 0.60°", "converges", "fails"),
+    ("PCL GICP", 1, 151, "0.009 m / 0.12°", "converges", "converges"),
+    ("ndt_omp KDTREE", 1, 207, "0.009 m / 0.07°", "converges", "fails at 35 it."),
+    ("ndt_omp DIRECT7", 1, 135, "0.004 m / 0.07°", "converges", "fails at 35 it. (0.21 m short)"),
+    ("ndt_omp DIRECT1", 1, 54, "0.011 m / 0.14°", "converges", "fails"),
+]
+PERTURB = {"p1": (1.0, 0.5, 0.0, 5.0), "p2": (3.0, 0.0, 0.0, 15.0)}
+
+
+def pcl_voxel(points: np.ndarray, leaf: float) -> np.ndarray:
+    """The anchors' PCL-compatible voxel centroid filter (float32 cell index like PCL)."""
+    ijk = np.floor(points.astype(np.float32) * np.float32(1.0 / leaf)).astype(np.int64)
+    _, inv, counts = np.unique(ijk, axis=0, return_inverse=True, return_counts=True)
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, inv.reshape(-1), points)
+    return sums / counts[:, None]
+
+
+def delta(Ta: np.ndarray, Tb: np.ndarray) -> tuple[float, float]:
+    return float(np.linalg.norm(Ta[:3, 3] - Tb[:3, 3])), rotation_angle_deg(invert_T(Ta) @ Tb)
+
+
+def consensus(Ts: list[np.ndarray], gate_t=0.05, gate_r=0.5) -> np.ndarray:
+    """The anchors' consensus (compare.py): gate around the median, then average."""
+    from scipy.spatial.transform import Rotation
+
+    t_med = np.median([T[:3, 3] for T in Ts], axis=0)
+    R_med = Rotation.from_rotvec(np.median([Rotation.from_matrix(T[:3, :3]).as_rotvec()
+                                            for T in Ts], axis=0)).as_matrix()
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = R_med, t_med
+    keep = [T for T in Ts if delta(M, T)[0] <= gate_t and delta(M, T)[1] <= gate_r]
+    if not keep:
+        return M
+    U, _, Vt = np.linalg.svd(np.mean([T[:3, :3] for T in keep], axis=0))
+    C = np.eye(4)
+    C[:3, :3] = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    C[:3, 3] = np.mean([T[:3, 3] for T in keep], axis=0)
+    return C
+
+
+def run_anchor(methods: str, tag: str, repeats: int, init: np.ndarray | None = None,
+               threads: str = "1,2") -> list[dict]:
+    cmd = [sys.executable, str(ANCHORS / "py_anchors.py"), str(DATA / "target.pcd"),
+           str(DATA / "source.pcd"), "--leaf", "0.1", "--repeats", str(repeats),
+           "--max-iter", "35", "--max-corr", "1.0", "--methods", methods, "--threads", threads,
+           "--tag", tag]
+    if init is not None:
+        cmd += ["--init", " ".join(f"{v:.12g}" for v in init.reshape(-1))]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    if out.returncode != 0:
+        print(f"anchor {methods} failed: {out.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
+        return []
+    rows = [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
+    for r in rows:
+        r["T"] = np.array(r["transform"])
+    return rows
+
+
+def time_ours(src, m, opts, repeats, init=None):
+    ms, res = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = ndt_align(src, m, init_T_target_source=init, options=opts)
+        ms.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(ms), res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--quick", action="store_true", help="1 round, 5 repeats, no anchor sweep")
+    ap.add_argument("--no-anchor-sweep", action="store_true")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.rounds, args.repeats, args.no_anchor_sweep = 1, 5, True
+    if not DATA.is_dir():
+        print(f"{DATA} is absent; nothing to benchmark", file=sys.stderr)
+        return 2
+
+    def load(name):
+        p = read_cloud(DATA / name).points_xyz
+        return pcl_voxel(p[np.isfinite(p).all(1)], 0.1)
+
+    tgt, src = load("target.pcd"), load("source.pcd")
+    T_opt = np.loadtxt(DATA / "T_ndt_optimum.txt")
+    print(f"hdl32_pair: {len(tgt)} target / {len(src)} source points after the 0.1 m voxel grid")
+
+    variants = [("DIRECT7", 1), ("DIRECT7", 2), ("DIRECT1", 1), ("DIRECT26", 1), ("RADIUS", 1)]
+    build_ms = []
+    m = None
+    for _ in range(5):
+        t0 = time.perf_counter()
+        m = NdtMap.build(tgt, 1.0)
+        m.prepare(NdtOptions())
+        build_ms.append((time.perf_counter() - t0) * 1e3)
+    ndt_align(src, m)  # load the kernels (numba cache) before timing
+
+    ours: dict[tuple[str, int], list] = {v: [] for v in variants}
+    anchors: dict[tuple[str, int], list] = {}
+    for rnd in range(args.rounds):
+        for row in run_anchor("small_gicp_gicp,small_gicp_vgicp", f"identity#{rnd}", args.repeats):
+            anchors.setdefault((row["method"], row["threads"]), []).append(row)
+        for row in run_anchor("o3d_icp_p2l", f"identity#{rnd}", args.repeats, threads="1"):
+            anchors.setdefault((row["method"], row["threads"]), []).append(row)
+        for search, th in variants:
+            ms, r = time_ours(src, m, NdtOptions(neighbor_search=search, num_threads=th), args.repeats)
+            ours[(search, th)].append((ms, r))
+        print(f"round {rnd + 1}/{args.rounds} done", file=sys.stderr)
+
+    C = consensus([rows[0]["T"] for (meth, th), rows in anchors.items() if th == 1])
+    gicp_ms = [r["median_ms"] for r in anchors.get(("small_gicp_gicp", 1), [])]
+
+    # perturbed starts around the consensus (as run_anchors.sh)
+    inits = {k: T_from_xyzrpy(x, y, z, 0, 0, math.radians(w)) @ C for k, (x, y, z, w) in PERTURB.items()}
+    pert_anchor: dict[tuple[str, int, str], dict] = {}
+    for tag, init in inits.items():
+        for row in run_anchor("small_gicp_gicp,small_gicp_vgicp", tag, 1, init, threads="1"):
+            pert_anchor[(row["method"], 1, tag)] = row
+        for row in run_anchor("o3d_icp_p2l", tag, 1, init, threads="1"):
+            pert_anchor[(row["method"], 1, tag)] = row
+
+    T_ours = ours[("DIRECT7", 1)][0][1].T_target_source
+
+    def fmt(d):
+        return f"{d[0]:.3f} m / {d[1]:.2f}°"
+
+    def ok_cons(T):
+        d = delta(C, T)
+        return d[0] <= 0.1 and d[1] <= 0.5
+
+    print()
+    print(f"consensus of this run's anchors: t = {np.round(C[:3, 3], 4).tolist()} m, "
+          f"|r| = {rotation_angle_deg(C):.3f}°; REFERENCE.md NDT optimum (ndt_omp DIRECT7) "
+          f"is {fmt(delta(C, T_opt))} from it")
+    print(f"NdtMap build (target, 1 m + derived 2 m and 4 m levels): median "
+          f"{statistics.median(build_ms):.1f} ms over {len(build_ms)}")
+    print()
+    head = ["method", "threads", "median ms", "x small_gicp GICP(1)", "iters",
+            "Δt / Δr vs consensus", "Δt / Δr vs NDT optimum (REFERENCE)",
+            "p1 (+1 m, +0.5 m, +5°): Δ vs consensus, it, ok", "p2 (+3 m, +15°): Δ, it, ok"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for (search, th), runs in ours.items():
+        mss = [x[0] for x in runs]
+        r = runs[0][1]
+        ratio = (f"{statistics.median([a / b for a, b in zip(mss, gicp_ms)]):.2f}"
+                 if len(gicp_ms) == len(mss) else "n/a")
+        cells = [f"v2imap NDT {search}", str(th), f"{statistics.median(mss):.1f}", ratio,
+                 str(r.iterations), fmt(delta(C, r.T_target_source)),
+                 fmt(delta(T_opt, r.T_target_source))]
+        for tag, init in inits.items():
+            if th != 1:
+                cells.append("same as 1 thread" if tag == "p1" else "")
+                continue
+            rp = ndt_align(src, m, init_T_target_source=init,
+                           options=NdtOptions(neighbor_search=search, num_threads=1))
+            d = delta(C, rp.T_target_source)
+            cells.append(f"{fmt(d)}, {rp.iterations}, "
+                         f"{'yes' if ok_cons(rp.T_target_source) else 'NO'}"
+                         f"{'' if rp.converged == ok_cons(rp.T_target_source) else ' (flag disagrees!)'}")
+        print("| " + " | ".join(cells) + " |")
+    for (meth, th), rows in anchors.items():
+        mss = [x["median_ms"] for x in rows]
+        ratio = (f"{statistics.median([a / b for a, b in zip(mss, gicp_ms)]):.2f}"
+                 if len(gicp_ms) == len(mss) else "n/a")
+        r = rows[0]
+        cells = [f"{meth} ({r['impl']})", str(th), f"{statistics.median(mss):.1f}", ratio,
+                 str(r.get("iterations") or "-"), fmt(delta(C, r["T"])), fmt(delta(T_opt, r["T"]))]
+        for tag in inits:
+            p = pert_anchor.get((meth, th, tag))
+            if p is None:
+                cells.append("" if th != 1 else "n/a")
+                continue
+            cells.append(f"{fmt(delta(C, p['T']))}, {p.get('iterations') or '-'}, "
+                         f"{'yes' if ok_cons(p['T']) else 'NO'}")
+        print("| " + " | ".join(cells) + " |")
+    for name, th, ms, dc, p1, p2 in REFERENCE_ROWS:
+        print(f"| {name} (REFERENCE.md, not this run: PCL not installed) | {th} | {ms} | "
+              f"{ms / 26.5:.2f} (vs REFERENCE's 26.5) | - | {dc} | - | {p1} | {p2} |")
+
+    # basin sweep around each method's own identity result (ours) / the consensus (anchors)
+    print()
+    print("Basin sweep: start = Δ(x, 0, 0, 0, 0, yaw) · optimum; NDT ok = within 2 cm / 0.1° of "
+          "its identity result and flagged converged; anchors ok = within 0.1 m / 0.5° of the "
+          "consensus (the anchors' own criterion).")
+    yaws = (10.0, 20.0, 30.0)
+    xs = (0.5, 1.0, 2.0, 3.0, 4.0)
+    print("| method | x m | " + " | ".join(f"yaw {y:g}°" for y in yaws) + " |")
+    print("|---|---|" + "---|" * len(yaws))
+    for x in xs:
+        cells = []
+        for y in yaws:
+            init = T_from_xyzrpy(x, 0, 0, 0, 0, math.radians(y)) @ T_ours
+            t0 = time.perf_counter()
+            r = ndt_align(src, m, init_T_target_source=init, options=NdtOptions(num_threads=1))
+            ms = (time.perf_counter() - t0) * 1e3
+            d = delta(T_ours, r.T_target_source)
+            good = d[0] <= 0.02 and d[1] <= 0.1
+            cells.append(f"{'yes' if good and r.converged else 'NO'} ({r.iterations} it, {ms:.0f} ms)"
+                         + ("" if good == r.converged else f" flag={r.converged}"))
+        print(f"| v2imap NDT DIRECT7 | {x:g} | " + " | ".join(cells) + " |")
+    if not args.no_anchor_sweep:
+        for meth in ("small_gicp_gicp", "o3d_icp_p2l"):
+            for x in xs:
+                cells = []
+                for y in yaws:
+                    init = T_from_xyzrpy(x, 0, 0, 0, 0, math.radians(y)) @ C
+                    rows = run_anchor(meth, "sweep", 1, init, threads="1")
+                    cells.append("n/a" if not rows else
+                                 ("yes" if ok_cons(rows[0]["T"]) else
+                                  f"NO ({delta(C, rows[0]['T'])[0]:.2f} m)"))
+                print(f"| {meth} | {x:g} | " + " | ".join(cells) + " |")
+    print("| ndt_omp DIRECT7 (REFERENCE.md) | 0.5-3 | converges to 3 m / 30° only with 40+ iterations | | |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

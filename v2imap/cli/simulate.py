@@ -1,0 +1,56 @@
+"""``v2imap simulate OUT``: a synthetic intersection (or checkerboard calibration) recording
+with exact ground truth."""
+
+from __future__ import annotations
+
+import click
+
+from ._common import force_option
+
+__all__ = ["command"]
+
+
+@click.command("simulate")
+@click.argument("out", type=click.Path())
+@click.option("--scenario", type=click.Choice(["intersection", "calibration"]),
+              default="intersection", show_default=True, help="What to record.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Scene layout, traffic and noise; the same seed gives the same bytes.")
+@click.option("--frames", type=int, default=30, show_default=True,
+              help="LiDAR frames per rig (calibration: board views).")
+@click.option("--format", "fmt", type=click.Choice(["ros1", "ros2", "mcap"]), default="ros2",
+              show_default=True, help="ROS 1 .bag, ROS 2 sqlite3 or ROS 2 mcap.")
+@click.option("--rate", "rate_hz", type=float, default=10.0, show_default=True,
+              help="LiDAR rate, Hz.")
+@click.option("--camera-every", type=int, default=2, show_default=True,
+              help="One image per camera every N LiDAR frames (0: no images).")
+@click.option("--image-size", default="960x540", show_default=True,
+              help="Camera image WIDTHxHEIGHT; the 6 mm lens keeps its field of view "
+                   "(1920x1080 is the sensor's full resolution, four times slower).")
+@click.option("--no-previews", is_flag=True, help="Skip the PNG previews.")
+@force_option
+def command(out: str, scenario: str, seed: int, frames: int, fmt: str, rate_hz: float,
+            camera_every: int, image_size: str, no_previews: bool, force: bool) -> None:
+    """Simulate a four-way intersection seen by a roadside HDL-32E + camera and a vehicle
+    VLP-16 + camera driving through it; write OUT/recording(.bag) and OUT/ground_truth/.
+
+    Example: v2imap simulate sim_out --seed 3 --frames 100 --format ros1
+    """
+    from ..errors import UsageError
+    from ..sim.recording import SimulateConfig, simulate
+    from ._common import print_table, progress_task
+
+    try:
+        w, h = (int(v) for v in image_size.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--image-size takes WIDTHxHEIGHT, e.g. 1920x1080, got {image_size!r}") from None
+    cfg = SimulateConfig(scenario=scenario, seed=seed, frames=frames, format=fmt, rate_hz=rate_hz,
+                         camera_every=camera_every, image_width=w, image_height=h,
+                         previews=not no_previews)
+    cfg.check()
+    with progress_task("simulate", frames if scenario == "intersection" else None) as advance:
+        summary = simulate(cfg, out, force=force, on_frame=lambda i: advance())
+    rows = [[topic, n] for topic, n in summary["topics"].items()]
+    print_table(f"simulated {scenario} (seed {seed}) -> {out}", ["topic", "messages"], rows)
+    click.echo(f"bag: {out}/{summary['bag']}  ground truth: {out}/ground_truth  "
+               f"({summary['timings']['total_s']:.1f} s)")

@@ -1,0 +1,464 @@
+"""A simulated recording on disk: one ROS bag with both rigs' LiDAR, camera and camera_info
+topics, and ``ground_truth/`` beside it (poses, boxes, occlusion, calibration, static scene).
+
+Layout of ``OUT`` (intersection scenario)::
+
+    recording.bag | recording/          ROS 1 bag file | ROS 2 bag folder (sqlite3 or mcap)
+    ground_truth/
+      roadside_lidar_poses.tum          T_world_lidar at every frame stamp (sweep start)
+      vehicle_lidar_poses.tum           (also *_camera_poses.tum, vehicle_base_poses.tum)
+      static_scene.pcd                  dense sample of the static scene (x y z intensity)
+      world_boxes.csv                   every object per frame: track id, class, box, velocity
+      roadside_lidar/ vehicle_lidar/    boxes in the LiDAR frame: labels/NNNNNN.txt (KITTI view
+                                        of the z-up LiDAR frame, as v2imap detect writes),
+                                        frames.csv, detections.yaml, boxes.csv (track ids,
+                                        occlusion, visible fraction, LiDAR point count)
+      roadside_camera/ vehicle_camera/  KITTI label_2 in the camera frame for frames with an
+                                        image: labels/NNNNNN.txt, frames.csv, boxes.csv
+      calibration/                      <rig>_camera_info.yaml, <rig>_extrinsics.yaml
+                                        (T_camera_lidar, T_lidar_camera, mount / base pose),
+                                        <rig>_kitti_calib.txt (P2, R0_rect, Tr_velo_to_cam)
+      frames.csv                        frame, stamp_ns, point counts, whether images exist
+      scenario.yaml                     seed, rates, sensors, topics, objects
+    previews/                           top-down map + camera frames with boxes (PNG)
+    config.yaml  summary.json
+
+Everything is a pure function of the configuration: the same seed gives byte-identical files.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import UsageError
+from ..geometry import invert_T
+from ..scan import Scan
+from ..trajectory import Trajectory
+from .camera import RenderOptions, render_image
+from .groundtruth import SensorTruth, sensor_truth
+from .lidar import simulate_sweep
+from .scene import static_scene_points
+from .traffic import Scenario, build_scenario
+
+__all__ = ["SimulateConfig", "TOPICS", "CALIB_TOPICS", "simulate", "simulate_intersection",
+           "simulate_calibration_recording", "bag_path", "SCENARIOS", "BAG_NAME"]
+
+log = logging.getLogger("v2imap")
+
+SCENARIOS = ("intersection", "calibration")
+BAG_NAME = "recording"
+TOPICS = {
+    ("roadside", "lidar"): "/roadside/lidar/points",
+    ("vehicle", "lidar"): "/vehicle/lidar/points",
+    ("roadside", "image"): "/roadside/camera/image_raw",
+    ("vehicle", "image"): "/vehicle/camera/image_raw",
+    ("roadside", "camera_info"): "/roadside/camera/camera_info",
+    ("vehicle", "camera_info"): "/vehicle/camera/camera_info",
+}
+RIGS = ("roadside", "vehicle")
+
+
+@dataclass(frozen=True)
+class SimulateConfig:
+    """Options of ``v2imap simulate`` (resolved copy goes to ``config.yaml``)."""
+
+    scenario: str = "intersection"
+    seed: int = 0
+    frames: int = 30
+    format: str = "ros2"
+    rate_hz: float = 10.0
+    camera_every: int = 2           # an image every N-th LiDAR frame per camera; 0: no images
+    # the 6 mm lens binned 2x2 (same field of view as 1920x1080): four times fewer rays to cast;
+    # pass 1920x1080 for full resolution
+    image_width: int = 960
+    image_height: int = 540
+    antialias: int = 3
+    static_spacing: float = 0.2
+    previews: bool = True
+
+    def check(self) -> None:
+        if self.scenario not in SCENARIOS:
+            raise UsageError(f"unknown scenario {self.scenario!r}: use intersection or calibration")
+        if self.format not in ("ros1", "ros2", "mcap"):
+            raise UsageError(f"unknown bag format {self.format!r}: use ros1, ros2 or mcap")
+        if self.frames < 1:
+            raise UsageError(f"--frames must be at least 1, got {self.frames}")
+        if self.frames > 100_000:
+            raise UsageError(f"--frames {self.frames} is more than 100000: split the recording")
+        if self.camera_every < 0:
+            raise UsageError(f"--camera-every must be 0 (no images) or more, got {self.camera_every}")
+        if not (0.5 <= self.rate_hz <= 40.0):
+            raise UsageError(f"--rate {self.rate_hz} Hz is outside 0.5..40 Hz")
+        if self.image_width < 16 or self.image_height < 16:
+            raise UsageError("image size must be at least 16x16 pixels")
+
+
+def bag_path(out: Path, fmt: str) -> Path:
+    """Where the recording's bag lies in ``out``: ``recording.bag`` (ROS 1) or the ROS 2 folder
+    ``recording/``."""
+    return out / (f"{BAG_NAME}.bag" if fmt == "ros1" else BAG_NAME)
+
+
+def _rng(seed: int, frame: int, stream: int) -> np.random.Generator:
+    # one independent stream per (frame, sensor): the order of work does not change the output
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(frame), int(stream), 77]))
+
+
+def _scaled_camera(camera, width: int, height: int):
+    from ..calib.model import CameraModel
+
+    if (width, height) == (camera.width, camera.height):
+        return camera
+    sx, sy = width / camera.width, height / camera.height
+    K = camera.K.copy()
+    K[0] *= sx
+    K[1] *= sy
+    return CameraModel(K, camera.dist, width, height, camera.model, camera.frame_id)
+
+
+def _box_rows(frame: int, stamp: int, boxes, *, camera: bool = False) -> list[str]:
+    rows = []
+    for b in boxes:
+        bb = b.bbox_2d if b.bbox_2d is not None else np.full(4, np.nan)
+        vals = [frame, stamp, b.track_id, b.label, *np.round(b.center_xyz, 4), *np.round(b.size_lwh, 4),
+                round(float(b.yaw), 6), b.occlusion, round(float(b.truncation), 4),
+                b.extra.get("visible_fraction", 1.0)]
+        if camera:
+            vals += [*np.round(bb, 2)]
+        else:
+            vals += [b.extra.get("num_points", 0)]
+        vals.append(b.extra.get("role", ""))
+        rows.append(",".join(str(v) for v in vals))
+    return rows
+
+
+_BOX_HEADER = "frame,stamp_ns,track_id,label,x,y,z,l,w,h,yaw,occlusion,truncation,visible_fraction"
+
+
+def simulate_intersection(cfg: SimulateConfig, out: Path, *,
+                          on_frame: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Simulate ``cfg.frames`` frames of the intersection into ``out`` (an empty folder) and
+    return the summary (also written by the caller as ``summary.json``)."""
+    from ..calib.model import Extrinsic
+    from ..detect.boxes import Detections
+    from ..detect.results import write_detection_folder
+    from ..io.atomic import write_text, write_yaml
+    from ..io.bags import open_bag_writer
+    from ..io.clouds import write_pcd
+    from ..io.images import write_camera_info_yaml
+    from ..io.kitti_labels import boxes_to_labels, format_labels
+    from ..io.poses import write_tum
+
+    cfg.check()
+    t_start = time.perf_counter()
+    out = Path(out)
+    scn = build_scenario(cfg.seed, cfg.frames, rate_hz=cfg.rate_hz)
+    cams = {r: _scaled_camera(scn.rig(r).camera, cfg.image_width, cfg.image_height) for r in RIGS}
+    gt = out / "ground_truth"
+    render_opts = RenderOptions(aa=cfg.antialias)
+    timings = {"lidar_s": 0.0, "camera_s": 0.0, "truth_s": 0.0, "bag_s": 0.0}
+    lidar_truth: dict[str, list[SensorTruth]] = {r: [] for r in RIGS}
+    camera_truth: dict[str, list[tuple[int, SensorTruth]]] = {r: [] for r in RIGS}
+    frame_rows = ["frame,stamp_ns,roadside_points,vehicle_points,roadside_image,vehicle_image"]
+    first_images: dict[str, tuple[np.ndarray, SensorTruth]] = {}
+    ego = scn.ego.track_id
+    n_points: dict[str, list[int]] = {r: [] for r in RIGS}
+    period = int(round(1e9 / cfg.rate_hz))
+    bag = bag_path(out, cfg.format)
+    with open_bag_writer(bag, cfg.format) as writer:
+        for i, st in enumerate(int(s) for s in scn.stamps_ns):
+            counts = {}
+            has_image = {}
+            for k, rig_name in enumerate(RIGS):
+                rig = scn.rig(rig_name)
+                t0 = time.perf_counter()
+                scene = scn.scene_at(st, exclude_track_ids=(ego,) if rig_name == "vehicle" else ())
+                T0 = scn.T_world_lidar(rig_name, st)
+                T1 = scn.T_world_lidar(rig_name, st + period) if rig_name == "vehicle" else None
+                sweep = simulate_sweep(scene, T0, rig.lidar_model, _rng(cfg.seed, i, k), stamp_ns=st,
+                                       T_world_lidar_end=T1, frame_id=rig.lidar_frame)
+                t1 = time.perf_counter()
+                truth = sensor_truth(scn, rig_name, st, scene, sweep=sweep, camera=cams[rig_name])
+                t2 = time.perf_counter()
+                writer.write_scan(TOPICS[(rig_name, "lidar")], sweep.scan)
+                t3 = time.perf_counter()
+                timings["lidar_s"] += t1 - t0
+                timings["truth_s"] += t2 - t1
+                timings["bag_s"] += t3 - t2
+                lidar_truth[rig_name].append(truth)
+                counts[rig_name] = len(sweep.scan)
+                n_points[rig_name].append(len(sweep.scan))
+                has_image[rig_name] = cfg.camera_every > 0 and i % cfg.camera_every == 0
+                if has_image[rig_name]:
+                    t0 = time.perf_counter()
+                    cam = cams[rig_name]
+                    render = render_image(scene, cam, scn.T_world_camera(rig_name, st),
+                                          options=render_opts, rng=_rng(cfg.seed, i, 10 + k))
+                    t1 = time.perf_counter()
+                    truth_c = truth
+                    writer.write_image(TOPICS[(rig_name, "image")], render.image, st, cam.frame_id, "rgb8")
+                    writer.write_camera_info(TOPICS[(rig_name, "camera_info")], cam, st)
+                    t2 = time.perf_counter()
+                    timings["camera_s"] += t1 - t0
+                    timings["bag_s"] += t2 - t1
+                    camera_truth[rig_name].append((i, truth_c))
+                    if rig_name not in first_images:
+                        first_images[rig_name] = (render.image, truth_c)
+            frame_rows.append(f"{i},{st},{counts['roadside']},{counts['vehicle']},"
+                              f"{int(has_image['roadside'])},{int(has_image['vehicle'])}")
+            if on_frame is not None:
+                on_frame(i)
+    bag_counts = dict(writer.counts)
+
+    # ---- ground truth files
+    t0 = time.perf_counter()
+    for rig_name in RIGS:
+        rig = scn.rig(rig_name)
+        write_tum(gt / f"{rig_name}_lidar_poses.tum", scn.lidar_trajectory(rig_name))
+        write_tum(gt / f"{rig_name}_camera_poses.tum", scn.camera_trajectory(rig_name))
+        truths = lidar_truth[rig_name]
+        frames = [Detections(t.stamp_ns, rig.lidar_frame, t.lidar_boxes) for t in truths]
+        folder = gt / f"{rig_name}_lidar"
+        write_detection_folder(folder, frames, meta={
+            "frame_id": rig.lidar_frame, "box_frame": "sensor", "detector": "ground_truth",
+            "source": "v2imap simulate", "occlusion_thresholds": [0.8, 0.4, 0.0]})
+        rows = [_BOX_HEADER + ",num_points,role"]
+        for i, t in enumerate(truths):
+            rows += _box_rows(i, t.stamp_ns, t.lidar_boxes)
+        write_text(folder / "boxes.csv", "\n".join(rows) + "\n")
+        # camera KITTI labels (camera frame) for frames with an image
+        cam = cams[rig_name]
+        T_cl = rig.T_camera_lidar
+        P2 = np.zeros((3, 4))
+        P2[:, :3] = cam.K
+        cfolder = gt / f"{rig_name}_camera"
+        crow = ["frame,stamp_ns,boxes"]
+        rows = [_BOX_HEADER + ",left,top,right,bottom,role"]
+        for i, t in camera_truth[rig_name]:
+            name = f"{i:06d}"
+            labels = boxes_to_labels(t.camera_boxes, T_cl, P2=P2, image_size=(cam.width, cam.height))
+            write_text(cfolder / "labels" / f"{name}.txt", format_labels(labels, with_score=False))
+            crow.append(f"{name},{t.stamp_ns},{len(t.camera_boxes)}")
+            rows += _box_rows(i, t.stamp_ns, t.camera_boxes, camera=True)
+        if camera_truth[rig_name]:
+            write_text(cfolder / "frames.csv", "\n".join(crow) + "\n")
+            write_text(cfolder / "boxes.csv", "\n".join(rows) + "\n")
+        # calibration
+        cal = gt / "calibration"
+        write_camera_info_yaml(cal / f"{rig_name}_camera_info.yaml", cam, f"{rig_name}_camera")
+        ext = Extrinsic(T_cl, cam.frame_id, rig.lidar_frame)
+        platform = "mount" if rig_name == "roadside" else "base_link"
+        write_yaml(cal / f"{rig_name}_extrinsics.yaml", {
+            "T_camera_lidar": ext.T_to_from, "T_lidar_camera": ext.inverse().T_to_from,
+            "camera_frame": cam.frame_id, "lidar_frame": rig.lidar_frame,
+            f"T_{platform}_lidar": rig.T_platform_lidar, f"T_{platform}_camera": rig.T_platform_camera,
+            "lidar_model": rig.lidar_model.name,
+        })
+        write_text(cal / f"{rig_name}_kitti_calib.txt", _kitti_calib_text(P2, T_cl))
+    base = Trajectory(scn.stamps_ns, np.stack([scn.vehicle_T_world_base(int(s)) for s in scn.stamps_ns]))
+    write_tum(gt / "vehicle_base_poses.tum", base)
+    rows = ["frame,stamp_ns,track_id,label,x,y,z,l,w,h,yaw,vx,vy,vz,role"]
+    for i, st in enumerate(int(s) for s in scn.stamps_ns):
+        for b in scn.world_boxes(st):
+            v = b.extra["velocity_xyz"]
+            rows.append(",".join(str(x) for x in [i, st, b.track_id, b.label, *np.round(b.center_xyz, 4),
+                                                  *np.round(b.size_lwh, 4), round(b.yaw, 6),
+                                                  *np.round(v, 4), b.extra["role"]]))
+    write_text(gt / "world_boxes.csv", "\n".join(rows) + "\n")
+    pts, refl = static_scene_points(scn.scene, cfg.static_spacing)
+    write_pcd(gt / "static_scene.pcd", Scan(pts, int(scn.stamps_ns[0]), "world",
+                                            {"intensity": (refl * 255.0).astype(np.float32)}),
+              encoding="binary")
+    write_text(gt / "frames.csv", "\n".join(frame_rows) + "\n")
+    write_yaml(gt / "scenario.yaml", _scenario_doc(scn, cfg, cams))
+    timings["truth_files_s"] = time.perf_counter() - t0
+    pictures: list[str] = []
+    if cfg.previews:
+        t0 = time.perf_counter()
+        pictures = _previews(out / "previews", scn, pts, lidar_truth, first_images, cams)
+        timings["previews_s"] = time.perf_counter() - t0
+    timings["total_s"] = time.perf_counter() - t_start
+    return {
+        "scenario": "intersection",
+        "seed": cfg.seed,
+        "frames": cfg.frames,
+        "bag": str(bag.relative_to(out)),
+        "format": cfg.format,
+        "topics": {t: int(n) for t, n in sorted(bag_counts.items())},
+        "ground_truth": "ground_truth",
+        "objects": len(scn.actors),
+        "static_scene_points": int(len(pts)),
+        "points_per_scan": {r: round(float(np.mean(n)), 1) for r, n in n_points.items()},
+        "occlusion_levels": _occlusion_hist(lidar_truth),
+        "timings": {k: round(v, 3) for k, v in timings.items()},
+        "pictures": pictures,
+    }
+
+
+def _occlusion_hist(lidar_truth: dict[str, list[SensorTruth]]) -> dict[str, list[int]]:
+    out = {}
+    for r, truths in lidar_truth.items():
+        h = [0, 0, 0, 0]
+        for t in truths:
+            for b in t.lidar_boxes:
+                h[b.occlusion] += 1
+        out[r] = h
+    return out
+
+
+def _kitti_calib_text(P2: np.ndarray, T_camera_lidar: np.ndarray) -> str:
+    def row(name: str, m: np.ndarray) -> str:
+        return name + ": " + " ".join(f"{v:.12e}" for v in np.asarray(m).reshape(-1))
+
+    return "\n".join([row("P0", P2), row("P1", P2), row("P2", P2), row("P3", P2),
+                      row("R0_rect", np.eye(3)), row("Tr_velo_to_cam", T_camera_lidar[:3, :4]),
+                      row("Tr_imu_to_velo", np.eye(4)[:3, :4])]) + "\n"
+
+
+def _scenario_doc(scn: Scenario, cfg: SimulateConfig, cams: dict) -> dict:
+    return {
+        "config": asdict(cfg),
+        "t0_ns": int(scn.t0_ns),
+        "period_ns": int(round(1e9 / scn.rate_hz)),
+        "world_frame": "world: x east, y north, z up; origin at the centre of the crossing",
+        "ego_track_id": scn.ego.track_id,
+        "rigs": {
+            r: {"lidar_model": scn.rig(r).lidar_model.name, "lidar_frame": scn.rig(r).lidar_frame,
+                "camera_frame": cams[r].frame_id,
+                "topics": {kind: TOPICS[(r, kind)] for kind in ("lidar", "image", "camera_info")},
+                "image_size": [cams[r].width, cams[r].height],
+                "camera_every": cfg.camera_every}
+            for r in RIGS
+        },
+        "roadside_mount_T_world": scn.T_world_mount,
+        "objects": [{"track_id": a.track_id, "label": a.label, "size_lwh": np.round(a.size_lwh, 4),
+                     "role": a.role, "speed_mps": round(a.speed, 4)} for a in scn.actors],
+        "occlusion_levels": "0: visible >= 80 % of the sensor-facing surface; 1: >= 40 %; 2: > 0; 3: none",
+    }
+
+
+def _previews(folder: Path, scn: Scenario, static_pts: np.ndarray,
+              lidar_truth: dict[str, list[SensorTruth]], first_images: dict, cams: dict) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..io.atomic import atomic_write
+    from ..io.images import write_png
+
+    folder.mkdir(parents=True, exist_ok=True)
+    pictures = []
+    fig, ax = plt.subplots(figsize=(9, 9), dpi=100)
+    sub = static_pts[:: max(1, len(static_pts) // 150_000)]
+    ax.scatter(sub[:, 0], sub[:, 1], s=0.05, c=sub[:, 2], cmap="Greys", vmin=-2, vmax=12)
+    mid = int(scn.stamps_ns[len(scn.stamps_ns) // 2])
+    for b in scn.world_boxes(mid):
+        c = b.corners()[:4, :2]
+        col = {"ego": "tab:red"}.get(b.extra["role"], "tab:blue")
+        ax.fill(c[:, 0], c[:, 1], facecolor="none", edgecolor=col, lw=1.0)
+        ax.text(b.center_xyz[0], b.center_xyz[1], str(b.track_id), fontsize=6, ha="center", va="center")
+    for r, col in (("roadside", "tab:green"), ("vehicle", "tab:red")):
+        p = scn.lidar_trajectory(r).positions
+        ax.plot(p[:, 0], p[:, 1], color=col, lw=2, label=f"{r} LiDAR")
+        ax.plot(p[0, 0], p[0, 1], "o", color=col)
+    ax.set_xlim(-45, 45)
+    ax.set_ylim(-45, 45)
+    ax.set_aspect("equal")
+    ax.legend(loc="upper right")
+    ax.set_title(f"simulated intersection, seed {scn.seed}: objects at the middle frame")
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    path = folder / "topdown.png"
+    with atomic_write(path, "wb") as fh:
+        fig.savefig(fh, format="png", bbox_inches="tight")
+    plt.close(fig)
+    pictures.append(str(path))
+    import cv2
+
+    for r, (image, truth) in first_images.items():
+        img = np.ascontiguousarray(image.copy())
+        T_cl = scn.rig(r).T_camera_lidar
+        cam = cams[r]
+        for b in truth.camera_boxes:
+            corners = b.corners() @ T_cl[:3, :3].T + T_cl[:3, 3]
+            if np.any(corners[:, 2] < 0.2):
+                continue
+            uv, _ = cam.project(corners)
+            col = [(0, 200, 0), (230, 200, 0), (240, 120, 0), (220, 0, 0)][b.occlusion]
+            for a, c in [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]:
+                cv2.line(img, tuple(int(v) for v in uv[a]), tuple(int(v) for v in uv[c]), col, 2, cv2.LINE_AA)
+        path = folder / f"{r}_camera_first_frame.png"
+        write_png(path, img[::2, ::2] if img.shape[1] > 1000 else img)
+        pictures.append(str(path))
+    return pictures
+
+
+CALIB_TOPICS = {"lidar": "/calib/lidar/points", "image": "/calib/camera/image_raw",
+                "camera_info": "/calib/camera/camera_info"}
+
+
+def simulate_calibration_recording(cfg: SimulateConfig, out: Path) -> dict[str, Any]:
+    """The checkerboard scenario (``v2imap.sim.calibration``) as a bag plus its files: board
+    views 3–8 m in front of the rig (image + scan pairs), close views for intrinsics."""
+    from ..io.bags import open_bag_writer
+    from .calibration import CalibScenarioConfig, simulate_calibration, write_calibration_scenario
+
+    cfg.check()
+    t_start = time.perf_counter()
+    n_views = max(4, min(cfg.frames, 200))
+    scn = simulate_calibration(CalibScenarioConfig(seed=cfg.seed, n_views=n_views))
+    write_calibration_scenario(scn, out)
+    bag = bag_path(out, cfg.format)
+    with open_bag_writer(bag, cfg.format) as writer:
+        last = 0
+        for v in scn.views:
+            st = int(v.scan.stamp_ns)
+            writer.write_scan(CALIB_TOPICS["lidar"], v.scan, frame_id="lidar")
+            if v.image is not None:
+                writer.write_image(CALIB_TOPICS["image"], v.image, st, scn.camera.frame_id, "mono8")
+                writer.write_camera_info(CALIB_TOPICS["camera_info"], scn.camera, st)
+            last = st
+        for k, v in enumerate(scn.intrinsic_views):
+            st = last + (k + 1) * 1_000_000_000
+            if v.image is not None:
+                writer.write_image(CALIB_TOPICS["image"], v.image, st, scn.camera.frame_id, "mono8")
+                writer.write_camera_info(CALIB_TOPICS["camera_info"], scn.camera, st)
+    return {
+        "scenario": "calibration",
+        "seed": cfg.seed,
+        "views": len(scn.views),
+        "intrinsic_views": len(scn.intrinsic_views),
+        "bag": str(bag.relative_to(out)),
+        "format": cfg.format,
+        "topics": {t: int(n) for t, n in sorted(writer.counts.items())},
+        "ground_truth": "ground_truth",
+        "timings": {"total_s": round(time.perf_counter() - t_start, 3)},
+    }
+
+
+def simulate(cfg: SimulateConfig, out: str | Path, *, force: bool = False,
+             on_frame: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """``v2imap simulate``: prepare ``out`` (existing content needs ``force``), write the
+    recording, ``config.yaml`` and ``summary.json``; return the summary."""
+    from .. import __version__
+    from ..io.atomic import prepare_output_dir, write_json, write_yaml
+
+    cfg.check()
+    out = prepare_output_dir(out, force=force)
+    write_yaml(out / "config.yaml", asdict(cfg))
+    if cfg.scenario == "calibration":
+        summary = simulate_calibration_recording(cfg, out)
+    else:
+        summary = simulate_intersection(cfg, out, on_frame=on_frame)
+    summary["version"] = __version__
+    summary["pictures"] = [str(Path(p).relative_to(out)) for p in summary.get("pictures", [])]
+    write_json(out / "summary.json", summary)
+    return summary
