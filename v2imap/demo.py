@@ -80,7 +80,14 @@ def run_demo(ctx: DemoContext, *, on_stage: Callable[[str], None] | None = None)
             on_stage(name)
         start = time.perf_counter()
         try:
-            result = _load(target)(ctx)
+            stage = _load(target)
+        except (ImportError, AttributeError) as exc:  # a stage not delivered yet: one line
+            log.warning("demo stage %s is not available: %s", name, exc)
+            results.append(StageResult(name=name, ok=False, note=f"not available yet ({exc})",
+                                       seconds=time.perf_counter() - start))
+            continue
+        try:
+            result = stage(ctx)
         except Exception as exc:  # a demo reports every stage, even after a failure
             log.exception("demo stage %s failed", name)
             result = StageResult(name=name, ok=False, note=f"{type(exc).__name__}: {exc}")

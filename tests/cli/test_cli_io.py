@@ -8,7 +8,6 @@ import shutil
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
 from v2imap.calib.model import CameraModel
 from v2imap.cli import cli

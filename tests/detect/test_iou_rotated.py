@@ -146,3 +146,25 @@ def test_box3d_corners_agree_with_bev_footprint():
     c = b.corners()[:4, :2]
     area = 0.5 * abs(np.dot(c[:, 0], np.roll(c[:, 1], -1)) - np.dot(c[:, 1], np.roll(c[:, 0], -1)))
     assert bev_intersection(arr, arr)[0, 0] == pytest.approx(area)
+
+
+def test_iou_is_symmetric_bounded_and_invariant_under_a_common_motion():
+    rng = np.random.default_rng(5)
+    a, b = _random_boxes(rng, 40), _random_boxes(rng, 30)
+    x = bev_iou(a, b)
+    np.testing.assert_allclose(x, bev_iou(b, a).T, atol=1e-12)
+    assert x.min() >= 0.0 and x.max() <= 1.0 + 1e-12
+    # move both sets by the same rotation about z and translation: IoUs unchanged
+    th, t = 0.83, np.array([120.0, -45.0, 3.0])
+    c, s = np.cos(th), np.sin(th)
+
+    def move(boxes):
+        out = boxes.copy()
+        out[:, 0] = c * boxes[:, 0] - s * boxes[:, 1] + t[0]
+        out[:, 1] = s * boxes[:, 0] + c * boxes[:, 1] + t[1]
+        out[:, 2] += t[2]
+        out[:, 6] += th
+        return out
+
+    np.testing.assert_allclose(bev_iou(move(a), move(b)), x, atol=1e-9)
+    np.testing.assert_allclose(iou_3d(move(a), move(b)), iou_3d(a, b), atol=1e-9)

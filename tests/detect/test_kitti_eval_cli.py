@@ -44,6 +44,9 @@ def test_kitti_report_matches_the_reference_and_plots_are_written(capsys, tmp_pa
     # an existing report needs --force
     code, _, err = _run(capsys, str(gt), str(c / "pred"), "-o", str(report))
     assert code == 2 and err.strip() == f"error: report {report} already exists: pass --force to replace it"
+    code, _, err = _run(capsys, str(gt), str(c / "pred"), "--plots", str(tmp_path / "plots"))
+    assert code == 2 and err.strip() == (f"error: output folder {tmp_path / 'plots'} already exists: "
+                                         "pass --force to replace it")
     code, _, _ = _run(capsys, str(gt), str(c / "pred"), "-o", str(report), "--force", "--classes", "car")
     assert code == 0 and list(json.loads(report.read_text())["results"]) == ["Car"]
 

@@ -11,8 +11,14 @@ import yaml
 
 from v2imap.calib.model import CameraModel
 from v2imap.errors import BagError, InputError, OutputExistsError
-from v2imap.io.bags import (BagReadError, open_bag, open_bag_writer, read_camera_infos,
-                            read_images, read_scans)
+from v2imap.io.bags import (
+    BagReadError,
+    open_bag,
+    open_bag_writer,
+    read_camera_infos,
+    read_images,
+    read_scans,
+)
 from v2imap.scan import Scan
 
 FORMATS = [("ros1", "rec.bag"), ("ros2", "rec"), ("mcap", "rec_mcap")]

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from v2imap.errors import FormatError, InputError
-from v2imap.io.clouds import (PCD_ENCODINGS, read_cloud, read_pcd_array, write_cloud,
-                              write_pcd_array)
+from v2imap.io.clouds import PCD_ENCODINGS, read_cloud, read_pcd_array, write_cloud, write_pcd_array
 from v2imap.scan import Scan
 
 
@@ -73,9 +72,9 @@ def test_pcd_as_pcl_writes_it(tmp_path):
             "_": np.zeros(n, "<f4"), "intensity": np.full(n, 7, "<f4")}
     raw = b"".join(c.tobytes() for c in cols.values())
     comp = lzf.compress(raw, len(raw) + 64)
-    head = ("# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z _ intensity\n"
-            "SIZE 4 4 4 1 4\nTYPE F F F U F\nCOUNT 1 1 1 4 1\nWIDTH 5\nHEIGHT 1\n"
-            "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 5\nDATA binary_compressed\n").encode()
+    head = (b"# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z _ intensity\n"
+            b"SIZE 4 4 4 1 4\nTYPE F F F U F\nCOUNT 1 1 1 4 1\nWIDTH 5\nHEIGHT 1\n"
+            b"VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 5\nDATA binary_compressed\n")
     # PCL's padding '_' is SIZE 1 COUNT 4: four bytes per point
     raw = b"".join([cols["x"].tobytes(), cols["y"].tobytes(), cols["z"].tobytes(),
                     bytes(4 * n), cols["intensity"].tobytes()])

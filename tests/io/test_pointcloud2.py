@@ -138,3 +138,19 @@ def test_encode_ouster_time_layout(ros2_store):
     back = pointcloud2_to_scan(msg)
     assert back.fields["time_offset_ns"].tolist() == [0, 1000, 2000, 3000, 4000]
     assert back.fields["extra"].tolist() == [0, 1, 2, 3, 4]
+
+
+def test_numba_kernel_matches_numpy_twin(ros2_store):
+    rng = np.random.default_rng(11)
+    n = 10_000  # above the kernel's threshold
+    scan = Scan(rng.normal(size=(n, 3)) * 100, 5, "l",
+                {"intensity": rng.uniform(0, 1, n).astype(np.float32)})
+    scan.points_xyz[::97, 1] = np.nan
+    scan.points_xyz[::101, 2] = np.inf
+    msg = scan_to_pointcloud2(scan, ros2_store)
+    for keep in (False, True):
+        a = pointcloud2_to_scan(msg, keep_invalid=keep, use_numba=True)
+        b = pointcloud2_to_scan(msg, keep_invalid=keep, use_numba=False)
+        assert np.array_equal(a.points_xyz, b.points_xyz, equal_nan=True)
+        assert np.array_equal(a.intensity, b.intensity)
+    assert len(pointcloud2_to_scan(msg)) == n - len(set(range(0, n, 97)) | set(range(0, n, 101)))

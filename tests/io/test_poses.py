@@ -7,8 +7,15 @@ import pytest
 
 from v2imap.errors import FormatError
 from v2imap.geometry import T_from_xyzrpy
-from v2imap.io.poses import (ns_to_seconds_text, read_kitti, read_trajectory, read_tum,
-                             seconds_text_to_ns, write_kitti, write_tum)
+from v2imap.io.poses import (
+    ns_to_seconds_text,
+    read_kitti,
+    read_trajectory,
+    read_tum,
+    seconds_text_to_ns,
+    write_kitti,
+    write_tum,
+)
 from v2imap.trajectory import Trajectory
 
 

@@ -136,7 +136,7 @@ def test_gaussians_match_direct_computation():
     pts = scene(rng, 4000) + [200.0, -300.0, 10.0]  # far from the origin: sums stay exact
     m = NdtMap.build(pts, 2.0, min_points_per_voxel=6)
     lvl = m.level(2.0)
-    ijk = np.floor(pts / 2.0).astype(int)
+    ijk = np.floor((pts - m.grid_origin) / 2.0).astype(int)
     checked = 0
     for key in {tuple(k) for k in ijk[:200]}:
         sel = pts[np.all(ijk == key, axis=1)]

@@ -85,6 +85,7 @@ class ExtrinsicView:
     corner_ids: np.ndarray | None = None
     image_reason: str = ""
     dt_ns: int = 0
+    scan_reason: str = ""
 
 
 @dataclass
@@ -769,7 +770,7 @@ def calibrate_extrinsic(views: list[ExtrinsicView], camera: CameraModel, board: 
             skipped.append({"view": v.name, "reason": v.image_reason or "no board in the image"})
             continue
         if v.scan is None or len(v.scan) == 0:
-            skipped.append({"view": v.name, "reason": "no LiDAR scan for this image"})
+            skipped.append({"view": v.name, "reason": v.scan_reason or "no LiDAR scan for this image"})
             continue
         try:
             cb = camera_board_pose(camera, board, v.corners_px, v.corner_ids)

@@ -67,4 +67,7 @@ def _print(results, total: float, out) -> None:
         pics = "\n".join(str(p) for p in r.pictures)
         table.add_row(r.name, "[green]ok[/green]" if r.ok else "[red]failed[/red]", metrics,
                       f"{r.seconds:.1f}", pics)
-    Console().print(table)
+    con = Console()
+    if not con.is_terminal:  # a log file or pipe: wide enough that metrics stay on few lines
+        con = Console(width=150)
+    con.print(table)

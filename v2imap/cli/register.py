@@ -52,7 +52,7 @@ def _read_matrix(path: str):
               help="Voxel filter on both clouds, m (0 = off).")
 @click.option("--resolution", type=float, default=1.0, show_default=True,
               help="Final NDT voxel size, m.")
-@click.option("--coarse", default="4,2", show_default=True,
+@click.option("--coarse", default="8,4,2", show_default=True,
               help='Coarser NDT resolutions run first, m ("" = single level).')
 @click.option("--neighbors", type=click.Choice(["DIRECT1", "DIRECT7", "DIRECT26", "RADIUS"],
                                                case_sensitive=False),

@@ -48,8 +48,11 @@ def command(out: str, scenario: str, seed: int, frames: int, fmt: str, rate_hz: 
                          camera_every=camera_every, image_width=w, image_height=h,
                          previews=not no_previews)
     cfg.check()
+    from ..io.atomic import prepare_output_dir
+
+    prepare_output_dir(out, force=force)  # refuse or clear before any progress is drawn
     with progress_task("simulate", frames if scenario == "intersection" else None) as advance:
-        summary = simulate(cfg, out, force=force, on_frame=lambda i: advance())
+        summary = simulate(cfg, out, on_frame=lambda i: advance())
     rows = [[topic, n] for topic, n in summary["topics"].items()]
     print_table(f"simulated {scenario} (seed {seed}) -> {out}", ["topic", "messages"], rows)
     click.echo(f"bag: {out}/{summary['bag']}  ground truth: {out}/ground_truth  "

@@ -32,6 +32,7 @@ import numpy as np
 
 from ..errors import InputError, UsageError
 from ..geometry import invert_T, transform_points
+from ..trajectory import Trajectory
 from .boxes import Box3D, Detections
 
 __all__ = [
@@ -49,7 +50,8 @@ __all__ = [
     "classify_size",
     "detect_background",
     "level_transform",
-    "dominant_headings",
+    "deskew_points",
+    "detect_without_map",
 ]
 
 KEY_OFFSET = 1 << 20
@@ -93,9 +95,8 @@ class BackgroundOptions:
     heading_step_deg: float = 1.0    # L-shape search step
     complete_partial: bool = True    # grow partly seen boxes to the class prior
     free_space: bool = True          # choose among completions by the ground the scan saw
-    snap_to_roads: bool = True       # sparse clusters take the nearest road direction ...
-    snap_max_points: int = 60        # ... when they have fewer points than this
-    snap_deg: float = 30.0           # ... and the fit is within this angle of it
+    subtract_map: bool = True        # False: the map gives the ground only (a sensor that sees
+                                     # faces the map never saw: the vehicle in a roadside map)
     static_objects: bool = True      # also report vehicle-shaped clusters of static points
     static_score_scale: float = 0.6
     score_points: float = 15.0       # score = n / (n + score_points)
@@ -192,29 +193,12 @@ class GroundGrid:
         return self.heights[iy, ix]
 
 
-def dominant_headings(ground: GroundGrid, min_fraction: float = 0.6) -> tuple[float, ...]:
-    """Directions of the roads (rad in [0, pi)): the curb lines of the ground grid.
-
-    Curbs are small height steps (3-30 cm per cell); the histogram of their line directions,
-    weighted by step size, peaks at the road directions. Peaks of at least ``min_fraction``
-    of the highest one are returned (an orthogonal crossing gives two)."""
-    gy, gx = np.gradient(ground.heights)
-    mag = np.hypot(gx, gy)
-    m = (mag > 0.03) & (mag < 0.3)
-    if m.sum() < 20:
-        return ()
-    ang = (np.arctan2(gy[m], gx[m]) + np.pi / 2) % np.pi
-    hist, _ = np.histogram(ang, bins=180, range=(0.0, np.pi), weights=mag[m])
-    smooth = hist + 0.5 * (np.roll(hist, 1) + np.roll(hist, -1))
-    peaks = [i for i in range(180) if smooth[i] >= smooth[i - 1] and smooth[i] >= smooth[(i + 1) % 180]
-             and smooth[i] >= min_fraction * smooth.max()]
-    return tuple(float(np.radians(i + 0.5)) for i in peaks)
-
-
 def level_transform(points_xyz: np.ndarray, cell: float = 2.0, iterations: int = 4) -> np.ndarray:
     """``T_level_map``: the rotation (about the origin) that makes the map's ground plane
     horizontal. The plane is fitted to the lowest point of every BEV cell, re-weighted so that
     walls and car roofs drop out; a map that is level already gives (nearly) the identity."""
+    from scipy.spatial.transform import Rotation
+
     pts = np.asarray(points_xyz, dtype=np.float64)
     c = np.floor(pts[:, :2] / cell).astype(np.int64)
     key = c[:, 0] * (1 << 32) + c[:, 1]
@@ -236,13 +220,10 @@ def level_transform(points_xyz: np.ndarray, cell: float = 2.0, iterations: int =
     z = np.array([0.0, 0.0, 1.0])
     axis = np.cross(n, z)
     sin = np.linalg.norm(axis)
-    if sin < 1e-9:
-        return np.eye(4)
-    from scipy.spatial.transform import Rotation
-
-    R = Rotation.from_rotvec(axis / sin * np.arctan2(sin, float(n @ z))).as_matrix()
     T = np.eye(4)
-    T[:3, :3] = R
+    if sin < 1e-9:
+        return T
+    T[:3, :3] = Rotation.from_rotvec(axis / sin * np.arctan2(sin, float(n @ z))).as_matrix()
     return T
 
 
@@ -286,7 +267,6 @@ class BackgroundModel:
     ground: GroundGrid
     has_map: bool = True
     info: dict = field(default_factory=dict)
-    headings: tuple[float, ...] = ()   # dominant road directions (rad, mod pi), from the curbs
     T_level_map: np.ndarray = field(default_factory=lambda: np.eye(4))  # map -> ground-aligned
 
     @classmethod
@@ -303,12 +283,10 @@ class BackgroundModel:
         keys = np.unique(voxel_keys(pts, origin, options.map_voxel))
         ground = GroundGrid.from_points(_ground_candidates(pts, options), options.ground_cell,
                                         options.ground_erosion_cells)
-        headings = dominant_headings(ground)
         tilt = float(np.degrees(np.arccos(np.clip(T_level_map[2, 2], -1.0, 1.0))))
         return cls(origin, options.map_voxel, keys, ground, True,
                    {"map_points": len(pts), "voxels": len(keys), "map_tilt_deg": round(tilt, 3),
-                    "headings_deg": [round(float(np.degrees(h)), 1) for h in headings]}, headings,
-                   T_level_map)
+                    }, T_level_map)
 
     @classmethod
     def from_scan_ground(cls, points_xyz: np.ndarray,
@@ -449,18 +427,8 @@ def classify_size(length: float, width: float, height: float) -> str | None:
 
 
 def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
-                      options: BackgroundOptions, free: _FreeSpace | None = None,
-                      headings: tuple[float, ...] = ()) -> Box3D | None:
+                      options: BackgroundOptions, free: _FreeSpace | None = None) -> Box3D | None:
     theta, (min1, max1), (min2, max2) = fit_lshape(pts[:, :2], options.heading_step_deg)
-    if headings and len(pts) < options.snap_max_points:
-        # Few points fix no heading: take the road direction nearest the fit when close.
-        diffs = [abs(np.angle(np.exp(4j * (theta - h)))) / 4 for h in headings]
-        k = int(np.argmin(diffs))
-        if diffs[k] < np.radians(options.snap_deg):
-            theta = float(headings[k] % (np.pi / 2))
-            q1 = pts[:, :2] @ np.array([np.cos(theta), np.sin(theta)])
-            q2 = pts[:, :2] @ np.array([-np.sin(theta), np.cos(theta)])
-            min1, max1, min2, max2 = q1.min(), q1.max(), q2.min(), q2.max()
     top = float(pts[:, 2].max())
     height = top - ground_z
     if height > options.max_height - 0.25:
@@ -574,8 +542,7 @@ def _inside(box: Box3D, pts_xy: np.ndarray, margin: float) -> np.ndarray:
 
 
 def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
-                   options: BackgroundOptions, free: _FreeSpace | None = None,
-                   headings: tuple[float, ...] = ()) -> list[Box3D]:
+                   options: BackgroundOptions, free: _FreeSpace | None = None) -> list[Box3D]:
     """Cluster points, fit a box per cluster, and merge fragments into the box they lie in.
 
     A sparse sensor seen from above splits a car's roof into ring fragments more than a
@@ -602,7 +569,7 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
             if _inside(acc[1], cp[:, :2], 0.3).mean() > 0.5:
                 union = np.concatenate([acc[0], idx])
                 box = _box_from_cluster(pts[union], float(np.median(ground[union])), sensor_xy,
-                                        options, free, headings)
+                                        options, free)
                 # a fragment joins only if the union is still one plausible vehicle; else it
                 # belongs to a neighbour that the first box's completion reached into
                 if box is None or not _plausible_union(acc[1], box):
@@ -613,8 +580,7 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
                 break
         if merged or len(idx) < options.min_points:
             continue
-        box = _box_from_cluster(cp, float(np.median(ground[idx])), sensor_xy, options, free,
-                                headings)
+        box = _box_from_cluster(cp, float(np.median(ground[idx])), sensor_xy, options, free)
         if box is not None:
             accepted.append([idx, box])
     return [acc[1] for acc in accepted]
@@ -689,6 +655,41 @@ def _grow(lo: float, hi: float, target: float, sensor: float, proj: np.ndarray |
 
 # ----------------------------------------------------------------------------- the detector
 
+def deskew_points(points_xyz: np.ndarray, time_offset_ns: np.ndarray, stamp_ns: int,
+                  trajectory: Trajectory) -> np.ndarray:
+    """Points of a moving sensor's sweep expressed in its frame at ``stamp_ns``: each point is
+    moved with the trajectory pose at its own time (``stamp_ns + time_offset_ns``; slerp /
+    lerp between trajectory poses, clamped at the ends)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    pts = np.asarray(points_xyz, dtype=np.float64).reshape(-1, 3)
+    if len(trajectory) < 2 or len(pts) == 0:
+        return pts.copy()
+    st = trajectory.stamps_ns
+    t = np.clip(int(stamp_ns) + np.asarray(time_offset_ns, dtype=np.int64), st[0], st[-1])
+    rel_s = (st - st[0]) * 1e-9
+    tq = (t - st[0]) * 1e-9
+    rots = Slerp(rel_s, Rotation.from_matrix(trajectory.T_world_sensor[:, :3, :3]))(tq)
+    trans = np.stack([np.interp(tq, rel_s, trajectory.T_world_sensor[:, k, 3]) for k in range(3)], axis=1)
+    world = rots.apply(pts) + trans
+    T0 = trajectory.pose_at(int(stamp_ns))
+    return (world - T0[:3, 3]) @ T0[:3, :3]
+
+
+def detect_without_map(points_xyz: np.ndarray, options: BackgroundOptions = BackgroundOptions(),
+                       *, stamp_ns: int = 0, frame_id: str = "lidar") -> Detections:
+    """The no-map baseline: ground from the scan itself, every non-ground cluster that has a
+    class shape is an object (a level sensor is assumed: its z axis is up)."""
+    pts = np.asarray(points_xyz, dtype=np.float64).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) == 0:
+        return Detections(int(stamp_ns), frame_id, [])
+    model = BackgroundModel.from_scan_ground(pts, options)
+    return detect_background(pts, np.eye(4), model, replace(options, output_frame="sensor"),
+                             stamp_ns=stamp_ns, frame_id=frame_id)
+
+
+
 def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: BackgroundModel,
                       options: BackgroundOptions = BackgroundOptions(), *, stamp_ns: int = 0,
                       frame_id: str = "lidar") -> Detections:
@@ -722,15 +723,15 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
             keep &= tall_keys[pos] != k
     free = _FreeSpace(pm[rel <= options.ground_clearance, :2]) if options.free_space else None
     pm, ground = pm[keep], ground[keep]
-    bg = model.is_background(pm, options)
+    bg = (model.is_background(pm, options) if options.subtract_map
+          else np.zeros(len(pm), dtype=bool))
     sensor_xy = T_level_sensor[:2, 3]
     boxes: list[Box3D] = []
     groups = [(~bg, 1.0, False)]
     if options.static_objects and model.has_map:
         groups.append((bg, options.static_score_scale, True))
     for mask, scale, static in groups:
-        for box in _cluster_boxes(pm[mask], ground[mask], sensor_xy, options, free,
-                                  model.headings if options.snap_to_roads else ()):
+        for box in _cluster_boxes(pm[mask], ground[mask], sensor_xy, options, free):
             if static and not _static_vehicle(box):
                 continue  # static poles, bushes, kiosks: only clear car/van shapes are trusted
             boxes.append(replace(box, score=box.score * scale, frame_id="map",

@@ -265,7 +265,8 @@ def evaluate_coop(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]],
         ap_band[cls] = {}
         for (kind, b), (sc, tp, cnt) in pooled_band.items():
             name = f"{bands[b][0]:g}-{bands[b][1]:g}m"
-            a, _, _ = average_precision_voc(np.concatenate(sc), np.concatenate(tp), cnt[0])
+            a, _, _ = average_precision_voc(np.concatenate(sc) if sc else np.zeros(0),
+                                            np.concatenate(tp) if tp else np.zeros(0, bool), cnt[0])
             # a band without GT has no AP (None), not 0
             ap_band[cls].setdefault(name, {"num_gt": cnt[0]})[kind] = a if cnt[0] else None
         num_gt[cls] = n_gt_total

@@ -62,10 +62,28 @@ def _gt_frames(gt_root: Path, sensor: str, names: list[str]):
     return read_boxes_folder(find_gt_labels(gt_root, sensor), names)
 
 
-def plot_frame(path: Path, gt, vehicle, received, fused, *, title: str = "", extent: float | None = None) -> Path:
-    """Bird's-eye view of one frame in the vehicle frame: ground truth (green, hidden cars
-    red), the vehicle's own boxes (blue), the roadside boxes it received (orange) and the
-    fused result (black dashed)."""
+def _vehicle_points(arts: dict, stamp_ns: int) -> np.ndarray | None:
+    """The vehicle's scan at ``stamp_ns`` from the extract / filter stage folders
+    (``<dir>/vehicle/lidar/points/<stamp_ns>.pcd``), or None when it is not there."""
+    from ..io.clouds import read_cloud
+
+    for key in ("extract_dir", "filtered_dir"):
+        if key not in arts:
+            continue
+        path = Path(arts[key]) / "vehicle" / "lidar" / "points" / f"{int(stamp_ns)}.pcd"
+        if path.is_file():
+            try:
+                return read_cloud(path).points_xyz
+            except Exception:  # a picture is never worth failing the stage
+                return None
+    return None
+
+
+def plot_frame(path: Path, gt, vehicle, received, fused, *, title: str = "", extent: float | None = None,
+               points_xyz: np.ndarray | None = None) -> Path:
+    """Bird's-eye view of one frame in the vehicle frame: the vehicle's LiDAR points (grey, when
+    given), ground truth (green, hidden cars red), the vehicle's own boxes (blue), the roadside
+    boxes it received (orange) and the fused result (black dashed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -76,6 +94,10 @@ def plot_frame(path: Path, gt, vehicle, received, fused, *, title: str = "", ext
     if extent is None:
         xy = [np.abs(b.center_xyz[:2]).max() for b in (*gt, *vehicle, *received, *fused)]
         extent = float(np.clip(max(xy, default=30.0) + 8.0, 30.0, 120.0))
+    if points_xyz is not None and len(points_xyz):
+        pts = points_xyz[(np.abs(points_xyz[:, 0]) < extent) & (np.abs(points_xyz[:, 1]) < extent)]
+        pts = pts[:: max(1, len(pts) // 40_000)]
+        ax.scatter(pts[:, 0], pts[:, 1], s=0.3, c="0.6", lw=0, zorder=0)
 
     def draw(boxes, color, lw=1.5, ls="-", fill=None):
         for b in boxes:
@@ -113,12 +135,18 @@ def plot_frame(path: Path, gt, vehicle, received, fused, *, title: str = "", ext
     return path
 
 
+def _folder(value):
+    """An artifact that is a detection folder path (or an already read DetectionFolder)."""
+    from .results import DetectionFolder, read_detection_folder
+
+    return value if isinstance(value, DetectionFolder) else read_detection_folder(value)
+
+
 def run(ctx: DemoContext) -> StageResult:
     from ..io.atomic import write_json
     from .boxes import boxes_to_array
     from .coop_eval import CoopEvalOptions, evaluate_coop
     from .iou import bev_iou
-    from .results import read_detection_folder
 
     arts = ctx.artifacts
     for key in ("gt_dir", "vehicle_detections", "fused_detections"):
@@ -130,8 +158,8 @@ def run(ctx: DemoContext) -> StageResult:
     metrics: dict[str, float | int | str] = {}
     report: dict = {}
 
-    vehicle = read_detection_folder(arts["vehicle_detections"])
-    fused = read_detection_folder(arts["fused_detections"])
+    vehicle = _folder(arts["vehicle_detections"])
+    fused = _folder(arts["fused_detections"])
     names = vehicle.names
     fused_by_name = dict(zip(fused.names, fused.frames, strict=True))
     fused_frames = [fused_by_name[n].boxes if n in fused_by_name else [] for n in names]
@@ -141,7 +169,7 @@ def run(ctx: DemoContext) -> StageResult:
 
     tx = None
     if "roadside_detections" in arts:
-        rs = read_detection_folder(arts["roadside_detections"])
+        rs = _folder(arts["roadside_detections"])
         gt_r = _gt_frames(gt_root, "roadside", rs.names)
         r_opts = CoopEvalOptions(classes=("Car",), range_xyz=None, max_distance=ROADSIDE_RANGE_M,
                                  ignore_occluded=True)
@@ -153,7 +181,7 @@ def run(ctx: DemoContext) -> StageResult:
 
     received_frames = None
     if "roadside_in_vehicle_detections" in arts:
-        rx = read_detection_folder(arts["roadside_in_vehicle_detections"])
+        rx = _folder(arts["roadside_in_vehicle_detections"])
         rx_by = dict(zip(rx.names, rx.frames, strict=True))
         received_frames = [rx_by[n].boxes if n in rx_by else [] for n in names]
 
@@ -188,8 +216,10 @@ def run(ctx: DemoContext) -> StageResult:
         received = [b for b, o in zip(fused_frames[k], own, strict=True) if not o]
     pictures = []
     if names:
+        pts = _vehicle_points(arts, vehicle.frames[k].stamp_ns)
         pictures.append(plot_frame(out / "frame_bev.png", gt_v[k], veh_frames[k], received, fused_frames[k],
-                                   title=f"frame {names[k]}: {hidden_counts[k]} car(s) hidden from the vehicle"))
+                                   title=f"frame {names[k]}: {hidden_counts[k]} car(s) hidden from the vehicle",
+                                   points_xyz=pts))
     write_json(out / "report.json", {"metrics": metrics, **report})
 
     goals = []

@@ -127,7 +127,14 @@ def run_evaluate(config: EvaluateConfig, *, progress=None) -> EvaluateOutcome:
 
             raise OutputExistsError(f"report {out} already exists: pass --force to replace it")
     if config.plots is not None:
+        from ..io.atomic import prepare_output_dir
+
         check_not_input(config.plots, [config.gt, config.pred])
+        for d in (gt_dir, pred_dir):
+            if Path(config.plots).resolve().is_relative_to(d.resolve()):
+                raise UsageError(f"--plots {config.plots} lies inside the input folder {d}: "
+                                 "choose another folder")
+        prepare_output_dir(config.plots, force=config.force)
     frame_ids = _frame_ids(gt_dir)
     pictures: list[Path] = []
     if config.metric == "kitti":

@@ -19,7 +19,8 @@ Chain per vehicle frame at stamp ``t_v``:
      ``1 - (1 - s_v)(1 - s_r)`` (two independent detections agreeing are more likely right
      than either), the geometry is the score-weighted mean of the two boxes
      (``geometry="weighted"``; ``"vehicle"`` keeps the vehicle's box, DAIR's "main" trust),
-     the yaw and label of the higher-scored box;
+     the yaw and label of the higher-scored box (``geometry="max"``, the default, takes the
+     whole higher-scored box: DAIR's "max" trust);
    * vehicle-only box: kept with its own score;
    * roadside-only box: kept with ``score × roadside_only_scale`` (DAIR-V2X uses 0.4;
      we default to 0.8 because a roadside box survived a map-based detector and a pose
@@ -69,7 +70,8 @@ class FusionOptions:
     match: str = "iou"                    # "iou" (BEV IoU) or "distance" (centre distance)
     min_iou: float = 0.1                  # a pair with less BEV IoU is not a match
     max_distance: float = 3.0             # metres, for match="distance"
-    geometry: str = "weighted"            # matched pairs: "weighted" mean or "vehicle" box
+    geometry: str = "max"                 # matched pairs: the "max"-scored box, the score-
+                                          # "weighted" mean, or the "vehicle" box
     roadside_only_scale: float = 0.8
     max_roadside_range: float = 100.0     # roadside boxes farther from the vehicle are dropped
     pairing: str = "latest"               # "latest" roadside frame at/before t_v, or "nearest"
@@ -78,12 +80,14 @@ class FusionOptions:
     latency_compensation: bool = True
     track_max_distance: float = 3.0       # metres between frames for the velocity tracker
     max_speed: float = 25.0               # m/s; faster track steps are association errors
+    roadside_coverage_m: float = 0.0      # >0: vehicle-only boxes this close to the roadside
+    unconfirmed_vehicle_scale: float = 1.0  # sensor, which did not see them, get score x this
 
     def __post_init__(self) -> None:
         if self.match not in ("iou", "distance"):
             raise UsageError(f"match must be 'iou' or 'distance', not {self.match!r}")
-        if self.geometry not in ("weighted", "vehicle"):
-            raise UsageError(f"geometry must be 'weighted' or 'vehicle', not {self.geometry!r}")
+        if self.geometry not in ("weighted", "vehicle", "max"):
+            raise UsageError(f"geometry must be 'weighted', 'vehicle' or 'max', not {self.geometry!r}")
         if self.pairing not in ("latest", "nearest"):
             raise UsageError(f"pairing must be 'latest' or 'nearest', not {self.pairing!r}")
 
@@ -139,6 +143,8 @@ def _merge_pair(v: Box3D, r: Box3D, options: FusionOptions) -> Box3D:
     best = v if v.score >= r.score else r
     if options.geometry == "vehicle":
         centre, size, yaw = v.center_xyz, v.size_lwh, v.yaw
+    elif options.geometry == "max":
+        centre, size, yaw = best.center_xyz, best.size_lwh, best.yaw
     else:
         wv, wr = max(v.score, 1e-6), max(r.score, 1e-6)
         centre = (wv * v.center_xyz + wr * r.center_xyz) / (wv + wr)
@@ -151,15 +157,24 @@ def _merge_pair(v: Box3D, r: Box3D, options: FusionOptions) -> Box3D:
 
 
 def fuse_boxes(vehicle: list[Box3D], roadside: list[Box3D],
-               options: FusionOptions = FusionOptions()) -> tuple[list[Box3D], int]:
+               options: FusionOptions = FusionOptions(), *,
+               roadside_xy: np.ndarray | None = None) -> tuple[list[Box3D], int]:
     """Late fusion of one frame (both lists in the vehicle frame) with the confidence policy
-    of the module docstring. Returns the fused boxes and the number of matched pairs."""
+    of the module docstring. ``roadside_xy``: the roadside sensor's position in the vehicle
+    frame (for ``roadside_coverage_m``). Returns the fused boxes and the matched pairs."""
     pairs = associate(vehicle, roadside, options)
     used_v = {i for i, _, _ in pairs}
     used_r = {j for _, j, _ in pairs}
     out = [_merge_pair(vehicle[i], roadside[j], options) for i, j, _ in pairs]
-    out += [replace(b, extra={**b.extra, "source": "vehicle"})
-            for i, b in enumerate(vehicle) if i not in used_v]
+    for i, b in enumerate(vehicle):
+        if i in used_v:
+            continue
+        score = b.score
+        if (options.roadside_coverage_m > 0 and roadside_xy is not None
+                and np.linalg.norm(b.center_xyz[:2] - roadside_xy[:2]) <= options.roadside_coverage_m):
+            # the roadside looks at this place from above and reported nothing there
+            score *= options.unconfirmed_vehicle_scale
+        out.append(replace(b, score=float(score), extra={**b.extra, "source": "vehicle"}))
     for j, b in enumerate(roadside):
         if j in used_r:
             continue
@@ -290,7 +305,10 @@ def fuse_sequences(vehicle_frames: list[Detections], roadside_frames: list[Detec
         received = roadside_to_vehicle(rs_map[k].boxes, np.eye(4), T_map_vehicle,
                                        velocities_map=velocities[k] if options.latency_compensation else None,
                                        dt_s=dt, frame_id=vdet.frame_id)
-        fused, matched = fuse_boxes(vdet.boxes, received, options)
+        T_vehicle_map = invert_T(T_map_vehicle)
+        T_map_rs = rs_pose.T_world_sensor[0] if static_rs else rs_pose.pose_at(int(rs_stamps[k]))
+        rs_xy = (T_vehicle_map @ T_map_rs)[:3, 3]
+        fused, matched = fuse_boxes(vdet.boxes, received, options, roadside_xy=rs_xy)
         frames.append(FusedFrame(Detections(t, vdet.frame_id, fused), received,
                                  int(rs_stamps[k]), t - int(rs_stamps[k]), matched,
                                  bytes_sent(len(received), with_velocity=options.latency_compensation)))

@@ -303,9 +303,8 @@ class SalvageReader:
         raise _Truncated("the MCAP file has no footer (the recording was not closed)")
 
     def _sqlite(self, path: Path) -> Iterator[tuple[str, str, int, bytes]]:
-        import sqlite3
-
         import shutil
+        import sqlite3
         import tempfile
 
         tmpdir = tempfile.mkdtemp(prefix="v2imap-salvage-")

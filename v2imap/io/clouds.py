@@ -32,6 +32,7 @@ __all__ = [
     "write_pcd",
     "read_pcd_array",
     "write_pcd_array",
+    "write_pcd_raw",
     "PcdHeader",
     "read_ply",
     "write_ply",
@@ -71,15 +72,22 @@ def _time_to_offset_ns(values: np.ndarray, stamp_ns: int) -> np.ndarray:
     """
     if values.dtype.kind == "f":
         with np.errstate(invalid="ignore", over="ignore"):
-            v = np.nan_to_num(values.astype(np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-            absolute = len(v) > 0 and float(np.abs(v).max()) > 1e6
-            if absolute and stamp_ns:
-                # subtract in float64 seconds before scaling keeps sub-microsecond precision
-                v = v - stamp_ns * 1e-9
-            ns = np.round(v * 1e9)
-            ns = np.clip(ns, -9.2e18, 9.2e18)
-        return ns.astype(np.int64)
-    ns = values.astype(np.int64)
+            v = values.astype(np.float64)
+            if len(v):
+                lo, hi = float(v.min()), float(v.max())
+                if not (np.isfinite(lo) and np.isfinite(hi)):  # rare: NaN/Inf times become 0
+                    v = np.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0)
+                    lo, hi = float(v.min()), float(v.max())
+                if max(abs(lo), abs(hi)) > 1e6 and stamp_ns:
+                    # absolute seconds: subtract in seconds first, which keeps sub-µs precision
+                    v -= stamp_ns * 1e-9
+                    lo, hi = float(v.min()), float(v.max())
+                v *= 1e9
+                if max(abs(lo), abs(hi)) > 9.2e9:
+                    np.clip(v, -9.2e18, 9.2e18, out=v)
+                np.rint(v, out=v)
+        return v.astype(np.int64)
+    ns = values.astype(np.int64, copy=False)
     if len(ns) and stamp_ns and int(np.abs(ns).max()) > 10**15:
         ns = ns - np.int64(stamp_ns)
     return ns
@@ -103,11 +111,11 @@ def canonical_fields(named: dict[str, np.ndarray], stamp_ns: int = 0) -> dict[st
 
     name = first(INTENSITY_NAMES)
     if name is not None:
-        out["intensity"] = np.asarray(named[name]).astype(np.float32)
+        out["intensity"] = np.asarray(named[name]).astype(np.float32, copy=False)
         taken.add(name)
     name = first(RING_NAMES)
     if name is not None and np.asarray(named[name]).dtype.kind in "iu":
-        out["ring"] = np.asarray(named[name]).astype(np.uint16)
+        out["ring"] = np.asarray(named[name]).astype(np.uint16, copy=False)
         taken.add(name)
     name = first(TIME_NAMES)
     if name is not None and np.asarray(named[name]).dtype.kind in "iuf":
@@ -185,7 +193,7 @@ class PcdHeader:
     def dtype(self) -> np.dtype:
         """The little-endian structured dtype of one point (duplicate names made unique)."""
         names, formats, seen = [], [], {}
-        for name, size, typ, count in zip(self.fields, self.sizes, self.types, self.counts):
+        for name, size, typ, count in zip(self.fields, self.sizes, self.types, self.counts, strict=False):
             base = np.dtype(_PCD_TYPES[(typ, size)]).newbyteorder("<")
             if name in seen:  # PCL writes several padding fields called '_'
                 seen[name] += 1
@@ -255,7 +263,7 @@ def _parse_pcd_header(blob: bytes, path: object) -> PcdHeader:
         if len(seq) != n:
             raise FormatError(f"{path}: malformed PCD header: {key} has {len(seq)} entries for "
                               f"{n} FIELDS")
-    for name, size, typ, count in zip(names, sizes, types, counts):
+    for name, size, typ, count in zip(names, sizes, types, counts, strict=False):
         if (typ, size) not in _PCD_TYPES:
             raise FormatError(f"{path}: malformed PCD header: field {name} has TYPE {typ} SIZE "
                               f"{size}, which PCD does not define")
@@ -414,8 +422,15 @@ def _fmt_num(v: float) -> str:
 
 def write_pcd_array(path: str | os.PathLike, arr: np.ndarray, *, encoding: str = "binary",
                     width: int | None = None, height: int = 1,
-                    viewpoint: tuple[float, ...] = (0, 0, 0, 1, 0, 0, 0)) -> None:
-    """Write a structured array as PCD (atomically), one PCD field per dtype field."""
+                    viewpoint: tuple[float, ...] = (0, 0, 0, 1, 0, 0, 0),
+                    fsync: bool = True) -> None:
+    """Write a structured array as PCD (atomically), one PCD field per dtype field.
+
+    A dtype with gaps between fields (offsets, itemsize) gets ``_`` padding fields, as PCL
+    writes them, so the body is the array's bytes as they are."""
+    if encoding == "binary" and _has_gaps(arr.dtype):
+        write_pcd_raw(path, arr, fsync=fsync, viewpoint=viewpoint, width=width, height=height)
+        return
     if encoding not in PCD_ENCODINGS:
         raise UsageError(f"unknown PCD encoding {encoding!r}: use ascii, binary or "
                          f"binary_compressed")
@@ -433,17 +448,65 @@ def write_pcd_array(path: str | os.PathLike, arr: np.ndarray, *, encoding: str =
         counts.append(int(np.prod(sub.shape)) if sub.shape else 1)
     le = np.dtype({"names": list(arr.dtype.names),
                    "formats": [(np.dtype(d).newbyteorder("<"), (c,)) if c > 1
-                               else np.dtype(d).newbyteorder("<") for d, c in zip(dtypes, counts)]})
-    packed = arr.astype(le)
+                               else np.dtype(d).newbyteorder("<") for d, c in zip(dtypes, counts, strict=False)]})
+    packed = np.ascontiguousarray(arr.astype(le, copy=False))
     header = _pcd_header_text(names, dtypes, counts, width, height, encoding, tuple(viewpoint))
-    with atomic_write(path, "wb") as fh:
+    with atomic_write(path, "wb", fsync=fsync) as fh:
         fh.write(header.encode("ascii"))
         if encoding == "binary":
-            fh.write(packed.tobytes())
+            fh.write(memoryview(packed.view(np.uint8).reshape(-1)) if len(packed) else b"")
         elif encoding == "binary_compressed":
             fh.write(_encode_compressed(packed))
         else:
             fh.write(_encode_ascii(packed).encode("ascii"))
+
+
+def _has_gaps(dt: np.dtype) -> bool:
+    if dt.names is None:
+        return False
+    end = 0
+    for off, size in sorted((dt.fields[n][1], dt.fields[n][0].itemsize) for n in dt.names):
+        if off != end:
+            return True
+        end = off + size
+    return end != dt.itemsize
+
+
+def write_pcd_raw(path: str | os.PathLike, arr: np.ndarray, *, fsync: bool = True,
+                  viewpoint: tuple[float, ...] = (0, 0, 0, 1, 0, 0, 0), width: int | None = None,
+                  height: int = 1) -> None:
+    """Binary PCD whose body is ``arr``'s bytes untouched (one write, no per-field copy): the
+    gaps of its dtype become ``_`` padding fields (SIZE 1, TYPE U, COUNT = gap), as PCL writes
+    padding. Little-endian, non-overlapping fields only."""
+    dt = arr.dtype
+    n = len(arr)
+    fields = sorted((dt.fields[name][1], name, dt.fields[name][0]) for name in dt.names)
+    names, dtypes, counts = [], [], []
+    pos = 0
+    for off, name, sub in fields:
+        if off < pos:
+            raise UsageError("PCD cannot describe overlapping fields")
+        if off > pos:
+            names.append("_")
+            dtypes.append(np.dtype(np.uint8))
+            counts.append(off - pos)
+        if sub.base.byteorder == ">":
+            raise UsageError("write_pcd_raw takes little-endian fields")
+        names.append(name)
+        dtypes.append(sub.base)
+        counts.append(int(np.prod(sub.shape)) if sub.shape else 1)
+        pos = off + sub.itemsize
+    if pos < dt.itemsize:
+        names.append("_")
+        dtypes.append(np.dtype(np.uint8))
+        counts.append(dt.itemsize - pos)
+    if width is None:
+        width = n // max(height, 1) if height else n
+    header = _pcd_header_text(names, dtypes, counts, width, height, "binary", tuple(viewpoint))
+    body = np.ascontiguousarray(arr).view(np.uint8).reshape(-1) if n else np.zeros(0, np.uint8)
+    with atomic_write(path, "wb", fsync=fsync) as fh:
+        fh.write(header.encode("ascii"))
+        fh.write(memoryview(body))
 
 
 def _encode_compressed(packed: np.ndarray) -> bytes:
@@ -514,10 +577,10 @@ def _scan_to_structured(scan: Scan, xyz_dtype: np.dtype | type = np.float32,
 
 
 def write_pcd(path: str | os.PathLike, scan: Scan, *, encoding: str = "binary",
-              xyz_dtype: np.dtype | type = np.float32) -> None:
+              xyz_dtype: np.dtype | type = np.float32, fsync: bool = True) -> None:
     """Write a Scan as PCD. x y z are float32 (what PCL's point types hold) unless
     ``xyz_dtype=np.float64``; every field is written with its own dtype."""
-    write_pcd_array(path, _scan_to_structured(scan, xyz_dtype), encoding=encoding)
+    write_pcd_array(path, _scan_to_structured(scan, xyz_dtype), encoding=encoding, fsync=fsync)
 
 
 # --------------------------------------------------------------------------------------------

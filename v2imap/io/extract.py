@@ -21,8 +21,18 @@ from typing import Any
 import numpy as np
 
 from ..errors import BagError, UsageError
-from .bags import (CAMERA_INFO, COMPRESSED_IMAGE, IMAGE, IMAGE_TYPES, POINTCLOUD2, SCAN_TYPES,
-                   VELODYNE_SCAN, BagReadError, message_to_scan, open_bag)
+from .bags import (
+    CAMERA_INFO,
+    COMPRESSED_IMAGE,
+    IMAGE,
+    IMAGE_TYPES,
+    POINTCLOUD2,
+    SCAN_TYPES,
+    VELODYNE_SCAN,
+    BagReadError,
+    message_to_scan,
+    open_bag,
+)
 from .index import INDEX_NAME, IndexRow, write_index
 
 __all__ = ["BagInfo", "TopicSummary", "bag_info", "ExtractConfig", "ExtractResult",
@@ -182,9 +192,9 @@ def extract_bag(bag_path: str | os.PathLike, out: str | os.PathLike, config: Ext
     A fault in the bag leaves ``result.fault`` set (see :func:`raise_for_fault`)."""
     from .. import __version__
     from .atomic import prepare_output_dir, write_json, write_yaml
-    from .clouds import write_pcd
+    from .clouds import write_pcd, write_pcd_raw
     from .images import camera_info_to_model, message_to_image, write_camera_info_yaml, write_png
-    from .pointcloud2 import stamp_to_ns
+    from .pointcloud2 import pointcloud2_points_for_pcd, stamp_to_ns
 
     t0 = time.perf_counter()
     with open_bag(bag_path) as bag:
@@ -220,13 +230,25 @@ def extract_bag(bag_path: str | os.PathLike, out: str | os.PathLike, config: Ext
                 folder = topic_folder(m.topic)
                 row = IndexRow(stamp, m.bag_stamp_ns, m.topic, m.msgtype, str(header.frame_id), "")
                 if m.msgtype in SCAN_TYPES:
-                    m.msg = msg
-                    scan = message_to_scan(m, keep_invalid=config.keep_invalid,
-                                           model=config.velodyne_model)
                     name = _unique(f"{folder}/{stamp}", ".pcd", used_names)
-                    write_pcd(out / name, scan, encoding=config.pcd_encoding)
-                    row.file, row.points = name, len(scan)
-                    result.points += len(scan)
+                    raw_points = None
+                    if m.msgtype == POINTCLOUD2 and config.pcd_encoding == "binary":
+                        # the common case: the message's point bytes go into the PCD as they
+                        # are (fields under the driver's names; reading maps them)
+                        raw_points = pointcloud2_points_for_pcd(
+                            msg, keep_invalid=config.keep_invalid,
+                            where=f"{m.msgtype} on {m.topic}")
+                    if raw_points is not None:
+                        write_pcd_raw(out / name, raw_points, fsync=False)
+                        n_points = len(raw_points)
+                    else:
+                        m.msg = msg
+                        scan = message_to_scan(m, keep_invalid=config.keep_invalid,
+                                               model=config.velodyne_model)
+                        write_pcd(out / name, scan, encoding=config.pcd_encoding, fsync=False)
+                        n_points = len(scan)
+                    row.file, row.points = name, n_points
+                    result.points += n_points
                 elif m.msgtype in IMAGE_TYPES:
                     img, enc = message_to_image(msg, m.msgtype, where=f"{m.msgtype} on {m.topic}")
                     name = _unique(f"{folder}/{stamp}", ".png", used_names)

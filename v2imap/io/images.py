@@ -99,10 +99,10 @@ def image_msg_to_array(msg: Any, where: str = "Image") -> tuple[np.ndarray, str]
     order = ">" if int(msg.is_bigendian) else "<"
     img = np.ascontiguousarray(rows).view(dtype.newbyteorder(order)).astype(dtype)
     img = img.reshape(h, w, channels) if channels > 1 else img.reshape(h, w)
-    if enc.startswith("bgr"):
-        img = img[:, :, [2, 1, 0]].copy()
-    elif enc == "bgra8":
+    if enc == "bgra8":
         img = img[:, :, [2, 1, 0, 3]].copy()
+    elif enc.startswith("bgr"):
+        img = img[:, :, [2, 1, 0]].copy()
     elif enc.startswith("bayer_"):
         img = _demosaic(img, enc[6:10])
     return img, enc

@@ -29,6 +29,7 @@ from ..scan import Scan
 from .clouds import canonical_fields
 
 __all__ = ["POINTFIELD_DTYPES", "pointcloud2_dtype", "pointcloud2_to_array",
+           "pointcloud2_points_for_pcd",
            "pointcloud2_to_scan", "scan_to_pointcloud2", "make_header", "stamp_to_ns",
            "CloudLayout", "pointcloud2_layout"]
 
@@ -142,8 +143,11 @@ _XYZ_NAMES = ("x", "y", "z")
 
 
 def pointcloud2_to_scan(msg: Any, *, keep_invalid: bool = False, where: str = "PointCloud2",
-                        canonical: bool = True) -> Scan:
-    """Decode a PointCloud2 message into a Scan (see the module docstring)."""
+                        canonical: bool = True, use_numba: bool = True) -> Scan:
+    """Decode a PointCloud2 message into a Scan (see the module docstring).
+
+    ``use_numba``: x y z of the usual layout (aligned little-endian float32) go through one
+    numba pass; ``False`` runs the plain-numpy twin (same result)."""
     arr = pointcloud2_to_array(msg, where)
     names = list(arr.dtype.names or ())
     missing = [c for c in _XYZ_NAMES if c not in names]
@@ -153,12 +157,15 @@ def pointcloud2_to_scan(msg: Any, *, keep_invalid: bool = False, where: str = "P
     header = getattr(msg, "header", None)
     stamp_ns = stamp_to_ns(header.stamp) if header is not None else 0
     frame_id = str(getattr(header, "frame_id", "")) if header is not None else ""
-    xyz = np.empty((len(arr), 3), dtype=np.float64)
-    for i, c in enumerate(_XYZ_NAMES):
-        col = arr[c]
-        if col.ndim != 1:
+    for c in _XYZ_NAMES:
+        if arr[c].ndim != 1:
             raise FormatError(f"{where}: field {c} has count > 1; x, y and z must be scalars")
-        xyz[:, i] = col
+    fast = _xyz_numba(msg, arr) if use_numba else None
+    if fast is not None:
+        xyz, finite, n_bad = fast
+    else:
+        xyz = _xyz_float64(arr)
+        finite, n_bad = None, -1
     named: dict[str, np.ndarray] = {}
     for name in names:
         if name in _XYZ_NAMES or name.startswith("_"):
@@ -170,12 +177,96 @@ def pointcloud2_to_scan(msg: Any, *, keep_invalid: bool = False, where: str = "P
         else:
             named[name] = col.astype(col.dtype.newbyteorder("="))
     fields = canonical_fields(named, stamp_ns) if canonical else named
-    if not keep_invalid:
-        finite = np.isfinite(xyz).all(axis=1)
+    if not keep_invalid and n_bad != 0:
+        if finite is None:
+            # x+y+z is finite exactly when all three are (float64 sums of float32 cannot
+            # overflow); one pass instead of a (N,3) reduction along rows
+            finite = np.isfinite(xyz[:, 0] + xyz[:, 1] + xyz[:, 2])
         if not finite.all():
             xyz = xyz[finite]
             fields = {k: v[finite] for k, v in fields.items()}
     return Scan(xyz, stamp_ns, frame_id, fields)
+
+
+_NUMBA_MIN_POINTS = 4096  # below this the numpy path is as fast and needs no compiled kernel
+
+
+def _xyz_numba(msg: Any, arr: np.ndarray) -> tuple[np.ndarray, np.ndarray, int] | None:
+    dt = arr.dtype
+    if (bool(msg.is_bigendian) or len(arr) < _NUMBA_MIN_POINTS
+            or int(msg.height) > 1 and int(msg.row_step) != int(msg.width) * int(msg.point_step)
+            or any(dt.fields[c][0] != np.dtype("<f4") for c in _XYZ_NAMES)):
+        return None
+    data = msg.data if isinstance(msg.data, np.ndarray) else None
+    if data is None or data.dtype != np.uint8 or not data.flags.c_contiguous:
+        return None
+    try:
+        from ._pc2_kernels import xyz_f32_to_f64
+    except ImportError:  # pragma: no cover - numba is a declared dependency
+        return None
+    return xyz_f32_to_f64(data.reshape(-1), len(arr), int(msg.point_step),
+                          tuple(int(dt.fields[c][1]) for c in _XYZ_NAMES))
+
+
+def _xyz_float64(arr: np.ndarray) -> np.ndarray:
+    """(N,3) float64 of the x y z fields; one strided copy when they are three adjacent
+    float32 (the layout of nearly every driver), three otherwise."""
+    dt = arr.dtype
+    fx, fy, fz = (dt.fields[c] for c in _XYZ_NAMES)
+    n = len(arr)
+    if (fx[0] == fy[0] == fz[0] and fx[0].kind == "f" and fy[1] == fx[1] + fx[0].itemsize
+            and fz[1] == fy[1] + fx[0].itemsize and arr.strides[0] == dt.itemsize
+            and arr.base is not None):
+        base = np.ndarray((n, 3), dtype=fx[0], buffer=arr, offset=fx[1],
+                          strides=(dt.itemsize, fx[0].itemsize))
+        return base.astype(np.float64)
+    xyz = np.empty((n, 3), dtype=np.float64)
+    for i, c in enumerate(_XYZ_NAMES):
+        xyz[:, i] = arr[c]
+    return xyz
+
+
+def pointcloud2_points_for_pcd(msg: Any, *, keep_invalid: bool = False,
+                               where: str = "PointCloud2") -> np.ndarray | None:
+    """The message's points as a structured array whose bytes can go into a binary PCD as
+    they are (see ``clouds.write_pcd_raw``), or None when the layout needs the general path
+    (big-endian, row padding, overlapping or unnamed fields, no float x y z). Points with a
+    NaN/Inf coordinate are dropped unless ``keep_invalid``; field names stay the driver's."""
+    if bool(msg.is_bigendian):
+        return None
+    arr = pointcloud2_to_array(msg, where)
+    dt = arr.dtype
+    names = dt.names or ()
+    if any(c not in names for c in _XYZ_NAMES) or len(set(names)) != len(msg.fields):
+        return None
+    if any(not n or n.startswith("_") for n in names):
+        return None
+    spans = sorted((dt.fields[n][1], dt.fields[n][1] + dt.fields[n][0].itemsize) for n in names)
+    if any(b[0] < a[1] for a, b in zip(spans, spans[1:], strict=False)):
+        return None
+    if any(dt.fields[c][0].ndim or dt.fields[c][0].kind != "f" for c in _XYZ_NAMES):
+        return None
+    if not keep_invalid and len(arr) >= _NUMBA_MIN_POINTS and arr.base is not None:
+        data = msg.data
+        if (isinstance(data, np.ndarray) and data.dtype == np.uint8 and data.flags.c_contiguous
+                and all(dt.fields[c][0] == np.dtype("<f4") for c in _XYZ_NAMES)
+                and (int(msg.height) <= 1
+                     or int(msg.row_step) == int(msg.width) * int(msg.point_step))):
+            from ._pc2_kernels import count_nonfinite_f32
+
+            bad = count_nonfinite_f32(data.reshape(-1), len(arr), int(msg.point_step),
+                                      tuple(int(dt.fields[c][1]) for c in _XYZ_NAMES))
+            if bad == 0:
+                return arr
+    if not keep_invalid and len(arr):
+        x, y, z = arr["x"], arr["y"], arr["z"]
+        with np.errstate(over="ignore", invalid="ignore"):
+            total = x + y + z  # finite exactly when all three are, unless it overflows
+        if not np.isfinite(total).all():
+            finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+            if not finite.all():
+                arr = arr[finite]
+    return arr
 
 
 def make_header(typestore: Any, stamp_ns: int, frame_id: str, seq: int = 0) -> Any:
@@ -243,7 +334,7 @@ def scan_to_pointcloud2(scan: Scan, typestore: Any, *, stamp_ns: int | None = No
     for name, _, values in layout:
         arr[name] = values
     fields = [PointField(name=name, offset=off, datatype=_DTYPE_CODES[np.dtype(fmt).newbyteorder("=")],
-                         count=1) for name, fmt, off in zip(names, formats, offsets)]
+                         count=1) for name, fmt, off in zip(names, formats, offsets, strict=False)]
     PointCloud2 = typestore.types["sensor_msgs/msg/PointCloud2"]
     header = make_header(typestore, scan.stamp_ns if stamp_ns is None else stamp_ns,
                          scan.frame_id if frame_id is None else frame_id, seq)

@@ -107,7 +107,7 @@ def write_tum(path: str | os.PathLike, trajectory: Trajectory) -> None:
     T = trajectory.T_world_sensor
     q = Rotation.from_matrix(T[:, :3, :3]).as_quat() if len(T) else np.zeros((0, 4))
     lines = []
-    for stamp, t, qq in zip(trajectory.stamps_ns, T[:, :3, 3], q):
+    for stamp, t, qq in zip(trajectory.stamps_ns, T[:, :3, 3], q, strict=False):
         nums = " ".join(f"{v:.9f}" for v in (*t, *qq))
         lines.append(f"{ns_to_seconds_text(stamp)} {nums}")
     write_text(path, "\n".join(lines) + ("\n" if lines else ""))

@@ -240,7 +240,7 @@ def cut_at_phase(scans: list[Scan], phase_deg: float = 0.0, *, min_points: int =
             cuts.append(int(c))
     bounds = [0, *cuts, len(xyz)]
     out = []
-    for a, b in zip(bounds[:-1], bounds[1:]):
+    for a, b in zip(bounds[:-1], bounds[1:], strict=False):
         if b <= a:
             continue
         stamp = int(absolute[a:b].min())  # the first firing, as nebula stamps a scan

@@ -5,7 +5,7 @@ numpy twin that the tests compare these kernels against.
 
 Conventions shared with the twin
 --------------------------------
-* A voxel of edge ``r`` has integer index ``floor(p / r)``; its key packs the three indices
+* A voxel of edge ``r`` has integer index ``floor((p - origin) / r)``; its key packs the three indices
   (offset by ``_BIAS``) into 21 bits each. Keys outside that range never match a voxel.
 * Voxels live in an open-addressing hash table (``table_keys`` int64, ``-1`` = empty,
   ``table_vals`` int32 voxel id), linear probing, capacity a power of two.
@@ -111,8 +111,8 @@ def rehash(ijk, n, capacity):
 
 
 @njit(cache=True, parallel=True)
-def score_derivatives(src, R, t, res, radius, table_keys, table_vals, means, icov, valid,
-                      offsets, d1, d2):
+def score_derivatives(src, R, t, res, radius, origin, table_keys, table_vals, means, icov,
+                      valid, offsets, d1, d2):
     """Score, gradient (6) and Hessian (6,6) of the NDT score at pose (R, t).
 
     Returns (score, gradient, hessian, points_with_neighbours). Per point the neighbour terms
@@ -125,6 +125,7 @@ def score_derivatives(src, R, t, res, radius, table_keys, table_vals, means, ico
     part = np.zeros((nchunks, 29))
     inv_res = 1.0 / res
     radius2 = radius * radius
+    o0, o1, o2 = origin[0], origin[1], origin[2]
     nk = offsets.shape[0]
     for c in prange(nchunks):
         a0 = a1 = a2 = a3 = a4 = a5 = a6 = 0.0
@@ -143,9 +144,9 @@ def score_derivatives(src, R, t, res, radius, table_keys, table_vals, means, ico
             y0 = z0 + t[0]
             y1 = z1 + t[1]
             y2 = z2 + t[2]
-            bx = int(np.floor(y0 * inv_res))
-            by = int(np.floor(y1 * inv_res))
-            bz = int(np.floor(y2 * inv_res))
+            bx = int(np.floor((y0 - o0) * inv_res))
+            by = int(np.floor((y1 - o1) * inv_res))
+            bz = int(np.floor((y2 - o2) * inv_res))
             sc = 0.0
             s0 = s1 = s2 = 0.0
             pxx = pxy = pxz = pyy = pyz = pzz = 0.0
@@ -279,7 +280,7 @@ def score_derivatives(src, R, t, res, radius, table_keys, table_vals, means, ico
 
 
 @njit(cache=True, parallel=True)
-def score_metrics(src, R, t, res, radius, table_keys, table_vals, means, icov, valid,
+def score_metrics(src, R, t, res, radius, origin, table_keys, table_vals, means, icov, valid,
                   offsets, d1, d2):
     """Score and health figures at pose (R, t), no derivatives.
 
@@ -292,6 +293,7 @@ def score_metrics(src, R, t, res, radius, table_keys, table_vals, means, icov, v
     part = np.zeros((nchunks, 5))
     inv_res = 1.0 / res
     radius2 = radius * radius
+    o0, o1, o2 = origin[0], origin[1], origin[2]
     for c in prange(nchunks):
         acc0 = acc1 = acc2 = acc3 = acc4 = 0.0
         for i in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
@@ -302,9 +304,9 @@ def score_metrics(src, R, t, res, radius, table_keys, table_vals, means, icov, v
             y0 = z0 + t[0]
             y1 = z1 + t[1]
             y2 = z2 + t[2]
-            bx = int(np.floor(y0 * inv_res))
-            by = int(np.floor(y1 * inv_res))
-            bz = int(np.floor(y2 * inv_res))
+            bx = int(np.floor((y0 - o0) * inv_res))
+            by = int(np.floor((y1 - o1) * inv_res))
+            bz = int(np.floor((y2 - o2) * inv_res))
             seen = 0
             best = 0.0
             dmin = np.inf

@@ -17,7 +17,7 @@ def _neighbours(src, R, t, level, offsets, radius):
     """Per (point, neighbour) arrays: z (N,3), q (N,K,3), C (N,K,3,3), ok (N,K)."""
     z = src @ R.T
     y = z + t
-    base = np.floor(y / level.resolution).astype(np.int64)
+    base = np.floor((y - level.origin) / level.resolution).astype(np.int64)
     nv = level.n_voxels
     vijk = level.ijk[:nv]
     vkeys = ((vijk[:, 0] + _BIAS) << 42) | ((vijk[:, 1] + _BIAS) << 21) | (vijk[:, 2] + _BIAS)

@@ -125,9 +125,11 @@ class BuildMapOptions:
     ground_radius_m: float = 25.0
     ground_max_correction_deg: float = 1.0
     ground_max_shift_m: float = 0.2
+    ground_min_hits: int = 1
     # motion
     deskew: bool = True
     deskew_refine: bool = True
+    deskew_planar: bool = True
     # health gates
     min_nvtl_ratio: float = 0.2
     max_jump_m: float = 1.0
@@ -231,6 +233,16 @@ def _stride(points: np.ndarray, max_points: int) -> np.ndarray:
     return points[::step]
 
 
+def _deskew_twist(twist: np.ndarray, planar: bool) -> np.ndarray:
+    """The twist used for de-skewing: roll and pitch rates dropped for ground vehicles (they
+    are ~0 there, and frame-to-frame pose noise in them would bend every sweep)."""
+    if not planar:
+        return twist
+    out = np.array(twist, dtype=np.float64)
+    out[3:5] = 0.0
+    return out
+
+
 def deskew_points(points_xyz: np.ndarray, time_offset_ns: np.ndarray,
                   twist_per_s: np.ndarray) -> np.ndarray:
     """Points captured at ``stamp + time_offset_ns`` (each in the sensor frame of its own
@@ -267,19 +279,26 @@ def ground_mask(points_xyz: np.ndarray, *, cell: float = 2.0, tolerance: float =
     return p[:, 2] < zmin[inv] + tolerance
 
 
-def _fit_ground_plane(p: np.ndarray, rounds: int = 4) -> tuple[np.ndarray, np.ndarray] | None:
-    """Trimmed least-squares plane ``z = a x + b y + c`` through (N,3) points: (a, b, c) and the
-    inlier mask, or None when too few points remain."""
-    keep = np.ones(len(p), dtype=bool)
-    coef = None
+def _fit_ground_plane(p: np.ndarray, rounds: int = 5, band: float = 0.06
+                      ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Plane ``z = a x + b y + c`` of the dominant ground surface in (N,3) points: start from
+    the most populated height (the road, not the sidewalks 15 cm above it), then refit on the
+    points within ``band`` of the plane. Returns (a, b, c) and the inlier mask, or None."""
+    if len(p) < 50:
+        return None
+    z = p[:, 2]
+    lo, hi = float(z.min()), float(z.max())
+    nb = max(1, int(math.ceil((hi - lo) / 0.02)))
+    hist, edges = np.histogram(z, bins=nb, range=(lo, lo + nb * 0.02))
+    z0 = float(edges[int(np.argmax(hist))] + 0.01)
+    keep = np.abs(z - z0) < band
+    coef = np.array([0.0, 0.0, z0])
     for _ in range(rounds):
         if keep.sum() < 50:
             return None
         A = np.column_stack([p[keep, 0], p[keep, 1], np.ones(int(keep.sum()))])
-        coef, *_ = np.linalg.lstsq(A, p[keep, 2], rcond=None)
-        res = p[:, 2] - (coef[0] * p[:, 0] + coef[1] * p[:, 1] + coef[2])
-        mad = float(np.median(np.abs(res[keep])))
-        keep = np.abs(res) < max(0.04, 3.0 * 1.4826 * mad)
+        coef, *_ = np.linalg.lstsq(A, z[keep], rcond=None)
+        keep = np.abs(z - (coef[0] * p[:, 0] + coef[1] * p[:, 1] + coef[2])) < band
     return coef, keep
 
 
@@ -513,56 +532,62 @@ class MapBuilder:
         return r2
 
     def _ground_correction(self, pts_sensor: np.ndarray, T: np.ndarray) -> np.ndarray:
-        """Level the frame on the map's ground: fit a plane to the frame's ground points and
-        one to the map's voxels at the same places, then tilt (about the sensor) and lift the
-        pose so that the two coincide. Sparse multi-beam LiDARs give NDT a small systematic
-        pitch error (beam lines on facades); without this it accumulates into height drift.
-        Returns the corrected T (unchanged where the map has no ground there yet)."""
+        """Level the frame on the map's ground. Each ground point of the frame is paired with
+        the map voxel at the same place; the vertical offsets between the two, fitted as a
+        plane ``dz = a x + b y + c`` (robustly), are the small tilt and lift that put the frame
+        onto the map's ground. Sparse multi-beam LiDARs give NDT a small systematic pitch error
+        (beam lines on facades) that otherwise accumulates into height drift. Pairing point by
+        point makes road, curbs and sidewalks cancel out. Returns the corrected T (unchanged
+        where the map has too little ground there)."""
         opts = self.options
+        occ = self.occupancy
         r_xy = np.hypot(pts_sensor[:, 0], pts_sensor[:, 1])
         g = ground_mask(pts_sensor) & (r_xy < opts.ground_radius_m)
-        if g.sum() < 200 or len(self.occupancy) == 0:
+        if g.sum() < 200 or len(occ) == 0:
             return T
         src = self._to_local(pts_sensor[g], T)
-        fs = _fit_ground_plane(src)
-        if fs is None:
+        v = occ.voxel
+        cen = None
+        best_dz = np.full(len(src), np.inf)
+        for off in (-v, 0.0, v):
+            idx = occ.lookup(src + [0.0, 0.0, off])
+            ok = idx >= 0
+            if not ok.any():
+                continue
+            if cen is None:
+                cen = occ.centroids()
+            dz = np.full(len(src), np.inf)
+            dz[ok] = cen[idx[ok], 2] - src[ok, 2]
+            better = np.abs(dz) < np.abs(best_dz)
+            best_dz[better] = dz[better]
+        ok = np.abs(best_dz) < 0.15
+        if ok.sum() < 200:
             return T
-        (a_s, b_s, c_s), inl = fs
-        src = src[inl]
-        v = self.occupancy.voxel
-        found = np.concatenate([self.occupancy.lookup(src + [0.0, 0.0, dz]) for dz in (-v, 0.0, v)])
-        found = np.unique(found[found >= 0])
-        found = found[self.occupancy.hits[found] >= 1]
-        if len(found) < 100:
-            return T
-        cen = self.occupancy.centroids()[found] if len(found) else np.zeros((0, 3))
-        near = np.abs(cen[:, 2] - (a_s * cen[:, 0] + b_s * cen[:, 1] + c_s)) < 0.3
-        fm = _fit_ground_plane(cen[near])
-        if fm is None:
-            return T
-        (a_m, b_m, c_m), _ = fm
-        n_s = np.array([-a_s, -b_s, 1.0])
-        n_m = np.array([-a_m, -b_m, 1.0])
-        n_s /= np.linalg.norm(n_s)
-        n_m /= np.linalg.norm(n_m)
-        axis = np.cross(n_s, n_m)
-        ang = math.asin(min(1.0, float(np.linalg.norm(axis))))
-        if ang > math.radians(opts.ground_max_correction_deg):
+        x, y, dz = src[ok, 0], src[ok, 1], best_dz[ok]
+        keep = np.ones(len(dz), dtype=bool)
+        coef = np.zeros(3)
+        for _ in range(4):
+            if keep.sum() < 100:
+                return T
+            A = np.column_stack([x[keep], y[keep], np.ones(int(keep.sum()))])
+            coef, *_ = np.linalg.lstsq(A, dz[keep], rcond=None)
+            res = dz - (coef[0] * x + coef[1] * y + coef[2])
+            mad = float(np.median(np.abs(res[keep])))
+            keep = np.abs(res) < max(0.02, 3.0 * 1.4826 * mad)
+        a, b, c = (float(t) for t in coef)
+        c0 = T[:3, 3]
+        # a point p moves by theta x (p - c0): dz = theta_x (y - y0) - theta_y (x - x0)
+        theta = np.array([b, -a, 0.0])
+        ang = float(np.linalg.norm(theta))
+        lift = a * c0[0] + b * c0[1] + c
+        if ang > math.radians(opts.ground_max_correction_deg) or abs(lift) > opts.ground_max_shift_m:
             return T  # not the same surface: leave NDT's answer alone
         from scipy.spatial.transform import Rotation
 
-        Rc = (Rotation.from_rotvec(axis / max(np.linalg.norm(axis), 1e-12) * ang).as_matrix()
-              if ang > 1e-9 else np.eye(3))
-        c0 = T[:3, 3]
+        Rc = Rotation.from_rotvec(theta).as_matrix()
         C = np.eye(4)
         C[:3, :3] = Rc
-        C[:3, 3] = c0 - Rc @ c0
-        x0, y0 = c0[0], c0[1]
-        foot = C[:3, :3] @ np.array([x0, y0, a_s * x0 + b_s * y0 + c_s]) + C[:3, 3]
-        dz = (a_m * foot[0] + b_m * foot[1] + c_m) - foot[2]
-        if abs(dz) > opts.ground_max_shift_m:
-            return T
-        C[2, 3] += dz
+        C[:3, 3] = c0 - Rc @ c0 + np.array([0.0, 0.0, lift])
         return C @ T
 
     def _register(self, scan: Scan, seg: _Segment, row: dict[str, Any]) -> dict[str, Any]:
@@ -574,7 +599,7 @@ class MapBuilder:
                                     and self._pending["segment"] == seg.index) else None
         pts = scan.points_xyz
         if can_deskew and twist is not None:
-            pts = deskew_points(scan.points_xyz, offsets, twist)
+            pts = deskew_points(scan.points_xyz, offsets, _deskew_twist(twist, opts.deskew_planar))
         t_a = time.perf_counter()
         try:
             res = self._align(pts, T_pred, seg, coarse=True)
@@ -589,7 +614,8 @@ class MapBuilder:
                     twist = log_se3(invert_T(T_b) @ res.T_target_source) / dt
                     if pending is not None and pending["is_reference"]:
                         self._reseed(pending, twist)
-                    pts = deskew_points(scan.points_xyz, offsets, twist)
+                    pts = deskew_points(scan.points_xyz, offsets,
+                                        _deskew_twist(twist, opts.deskew_planar))
                     its = res.iterations
                     res2 = self._align(pts, res.T_target_source, seg, coarse=False)
                     res2.iterations += its
@@ -644,7 +670,8 @@ class MapBuilder:
         from .ndt import NdtMap
 
         scan = pending["scan"]
-        pts = deskew_points(scan.points_xyz, scan.fields["time_offset_ns"], twist)
+        pts = deskew_points(scan.points_xyz, scan.fields["time_offset_ns"],
+                            _deskew_twist(twist, self.options.deskew_planar))
         self.ndt_map = NdtMap.build(voxel_centroids(self._to_local(pts, pending["T"]),
                                                     self.options.voxel)[0],
                                     [self.options.resolution])
@@ -660,7 +687,7 @@ class MapBuilder:
         offsets = scan.fields.get("time_offset_ns")
         pts = scan.points_xyz
         if twist is not None and offsets is not None:
-            pts = deskew_points(pts, offsets, twist)
+            pts = deskew_points(pts, offsets, _deskew_twist(twist, self.options.deskew_planar))
         if p["is_reference"]:
             if twist is not None:
                 self._reseed(p, twist)

@@ -115,7 +115,8 @@ class LocalizeOptions:
     min_points: int = 100                 # fewer points = an empty frame (bridged)
     # NDT
     resolution: float = 1.0               # NDT resolution of the final level [m]
-    coarse_to_fine: tuple[float, ...] = (2.0,)    # coarser levels while tracking
+    coarse_to_fine: tuple[float, ...] = ()        # coarser levels while tracking (the
+                                                  # prediction is well inside the 1 m basin)
     search_coarse_to_fine: tuple[float, ...] = (2.0,)  # ... when aligning hypotheses
     score_resolution: float = 2.0         # NDT scoring of search survivors (coarse)
     max_iterations: int = 30
@@ -124,8 +125,9 @@ class LocalizeOptions:
     rotation_epsilon: float = 0.0005       # rad
     deskew: bool = True                   # undo motion within the sweep (per-point time)
     # health gates
-    min_nvtl: float = 0.3                 # absolute NVTL floor (max is 2.2 at 1 m)
-    nvtl_ratio: float = 0.6               # ... and vs running median of accepted frames
+    min_nvtl: float = 0.2                 # absolute NVTL floor (max is 2.2 at 1 m)
+    nvtl_ratio: float = 0.7               # ... and vs the median of the last accepted frames
+    engine_min_nvtl_ratio: float = 0.05   # the NDT engine's own plausibility floor (NVTL/-d1)
     min_transform_probability: float = 0.0
     max_jump_m: float = 1.0               # jump of the NDT result against the prediction
     max_jump_deg: float = 5.0
@@ -142,7 +144,9 @@ class LocalizeOptions:
     # recovery
     local_radius_m: float = 6.0
     local_yaw_deg: float = 40.0
-    global_after: int = 3                 # failed frames before the global search
+    global_after: int = 3                 # failed frames before the global search ...
+    global_after_s: float = 2.0           # ... and seconds without a fix (a recovery first
+                                          # searches where the vehicle can have gone)
     # global search (bird's-eye cascade)
     band_m: tuple[float, float] = (0.5, 3.0)   # structure band above ground
     bev_max_range: float = 45.0
@@ -183,10 +187,16 @@ def _rz(yaw: float) -> np.ndarray:
 
 
 def _voxel_centroids(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Centroid of the points in each occupied voxel (2-D or 3-D), in first-seen order."""
     if len(points) == 0:
         return points.reshape(0, points.shape[1] if points.ndim == 2 else 3)
     ijk = np.floor(points / voxel).astype(np.int64)
-    _, inv, counts = np.unique(ijk, axis=0, return_inverse=True, return_counts=True)
+    ijk -= ijk.min(axis=0)
+    # one int64 key per voxel (21 bits per axis): a 1-D unique is far cheaper than axis=0
+    key = ijk[:, 0]
+    for j in range(1, points.shape[1]):
+        key = (key << 21) | ijk[:, j]
+    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
     inv = inv.reshape(-1)
     out = np.zeros((len(counts), points.shape[1]))
     for j in range(points.shape[1]):
@@ -410,11 +420,34 @@ class LocalizationMap:
 
 @dataclass
 class PreparedScan:
+    """A scan ready for NDT (``points_xyz``) and, computed on first use by the pose search,
+    its ground (``T_level_lidar``: roll, pitch and height over the scan's own ground plane) and
+    bird's-eye structure points (``bev_xy``)."""
+
     points_xyz: np.ndarray          # downsampled, cropped, lidar frame (for NDT)
-    bev_xy: np.ndarray              # structure band in the scan's level frame (for search)
-    T_level_lidar: np.ndarray       # the scan's own ground: roll, pitch, height
-    ground_found: bool
     n_raw: int
+    cropped_xyz: np.ndarray         # deskewed, cropped, full density
+    options: LocalizeOptions
+    seed: int = 0
+    _search: tuple[np.ndarray, np.ndarray, bool] | None = None
+
+    def _ensure(self) -> tuple[np.ndarray, np.ndarray, bool]:
+        if self._search is None:
+            self._search = _search_features(self.points_xyz, self.cropped_xyz, self.options,
+                                            np.random.default_rng(self.seed))
+        return self._search
+
+    @property
+    def bev_xy(self) -> np.ndarray:
+        return self._ensure()[0]
+
+    @property
+    def T_level_lidar(self) -> np.ndarray:
+        return self._ensure()[1]
+
+    @property
+    def ground_found(self) -> bool:
+        return self._ensure()[2]
 
 
 def deskew(points_xyz: np.ndarray, time_offset_ns: np.ndarray, velocity: np.ndarray) -> np.ndarray:
@@ -447,7 +480,13 @@ def prepare_scan(points_xyz: np.ndarray, options: LocalizeOptions,
     if o.deskew and time_offset_ns is not None and velocity is not None and len(pts):
         pts = deskew(pts, np.asarray(time_offset_ns)[finite][keep], velocity)
     ds = _voxel_centroids(pts, o.voxel) if len(pts) else pts
-    # Ground: points below the sensor within 30 m.
+    return PreparedScan(ds, n_raw, pts, o, int(rng.integers(0, 2**31)))
+
+
+def _search_features(ds: np.ndarray, pts: np.ndarray, o: LocalizeOptions,
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Ground plane of the scan (points below the sensor within 30 m) and its bird's-eye
+    structure points in the scan's level frame."""
     rr = np.linalg.norm(ds[:, :2], axis=1) if len(ds) else np.zeros(0)
     cand = ds[(ds[:, 2] < -0.3) & (rr < 30.0)] if len(ds) else ds
     plane = _fit_plane(cand, up=np.array([0.0, 0.0, 1.0]), max_tilt_deg=30.0, threshold=0.15,
@@ -469,7 +508,7 @@ def prepare_scan(points_xyz: np.ndarray, options: LocalizeOptions,
         bev = np.zeros((0, 2))
     if len(bev) > o.bev_points:
         bev = bev[np.sort(rng.choice(len(bev), o.bev_points, replace=False))]
-    return PreparedScan(ds, bev, T_level_lidar, plane is not None, n_raw)
+    return bev, T_level_lidar, plane is not None
 
 
 @dataclass
@@ -661,7 +700,7 @@ class Localizer:
     def _nvtl_floor(self) -> float:
         floor = self.o.min_nvtl
         if len(self.nvtl_hist) >= 3:
-            floor = max(floor, self.o.nvtl_ratio * float(np.median(self.nvtl_hist[-20:])))
+            floor = max(floor, self.o.nvtl_ratio * float(np.median(self.nvtl_hist[-10:])))
         return floor
 
     def _gates(self, res, T_pred: np.ndarray | None, stamp_ns: int, *, check_jump: bool) -> list[str]:
@@ -689,6 +728,10 @@ class Localizer:
             jd = rotation_angle_deg(invert_T(T_pred) @ T)
             lim_m = self.o.max_jump_m + self.o.jump_growth_m_per_s * max(0.0, since - 0.1)
             lim_d = self.o.max_jump_deg + self.o.jump_growth_deg_per_s * max(0.0, since - 0.1)
+            if self.velocity is None and self.prior is None:
+                # no motion estimate yet: the prediction is "standing still"
+                lim_m += self.o.max_speed_mps * since
+                lim_d += self.o.max_yaw_rate_dps * since
             if jm > lim_m:
                 reasons.append(f"jump {jm:.2f} m > {lim_m:.2f} m vs prediction")
             if jd > lim_d:
@@ -868,7 +911,7 @@ class Localizer:
                             time_offset_ns=scan.fields.get("time_offset_ns"), velocity=self.velocity)
         if len(prep.points_xyz) < self.o.min_points // 4:
             return
-        res = self._align(prep.points_xyz, fr.T_map_lidar)
+        res = self._align(prep.points_xyz, fr.T_map_lidar, search=True)
         if self._gates(res, None, fr.stamp_ns, check_jump=False):
             return
         new = self._result(fr.index, fr.stamp_ns, res.T_target_source, fr.state, fr.source,
@@ -947,7 +990,10 @@ class Localizer:
         T_pred = self.predict(stamp)
         since = (stamp - self.stamp_fix) * 1e-9 if self.stamp_fix is not None else np.inf
         was_lost = self.failures > 0 or since > self.o.max_bridge_s
-        res = self._align(prep.points_xyz, T_pred)
+        # Until a velocity is established over a few frames the prediction may be a metre
+        # off: align through the coarse level too (wider basin).
+        settled = len(self.history) >= 3 and not was_lost
+        res = self._align(prep.points_xyz, T_pred, search=not settled)
         reasons = self._gates(res, T_pred, stamp, check_jump=True) if since <= self.o.max_bridge_s \
             else ["gap too long: " + f"{since:.1f} s"]
         if not reasons:
@@ -963,7 +1009,7 @@ class Localizer:
         best, why2 = self._pick(hyps, stamp, global_=False)
         source = "local"
         self.failures += 1
-        if best is None and self.failures >= self.o.global_after:
+        if best is None and self.failures >= self.o.global_after and since >= self.o.global_after_s:
             hyps = self.search(prep)
             best, why2 = self._pick(hyps, stamp, global_=True)
             source = "global"
@@ -1036,7 +1082,8 @@ def _make_ndt_options(ndt, o: LocalizeOptions, *, search: bool = False):
                           coarse_to_fine=tuple(o.search_coarse_to_fine if search else o.coarse_to_fine),
                           max_iterations=o.max_iterations,
                           transformation_epsilon=o.transformation_epsilon,
-                          rotation_epsilon=o.rotation_epsilon)
+                          rotation_epsilon=o.rotation_epsilon,
+                          min_nvtl_ratio=o.engine_min_nvtl_ratio)
 
 
 def localize_scans(scans: Iterable[Scan | None], lmap: LocalizationMap,

@@ -8,7 +8,7 @@ API
     reused; ``add_points(points_xyz)`` extends it incrementally (running sums per voxel, only
     touched voxels recomputed). Coarser resolutions that are integer multiples of a built one
     are derived exactly from its sums on first use, so ``NdtMap.build(pts, 1.0)`` serves the
-    default 4 → 2 → 1 m coarse-to-fine schedule. ``prepare(options)`` derives them up front.
+    default 8 → 4 → 2 → 1 m coarse-to-fine schedule. ``prepare(options)`` derives them up front.
 ``ndt_align(source_xyz, target_map, *, init_T_target_source=np.eye(4), options=NdtOptions())``
     → ``RegistrationResult``. Newton's method with the analytic Hessian, a trust-region cap and
     a backtracking (Armijo) line search, coarse-to-fine over ``options.coarse_to_fine`` then
@@ -75,10 +75,14 @@ import numpy as np
 from ..errors import InputError, RegistrationError, UsageError
 from .voxel_gaussians import VoxelLevel
 
-__all__ = ["NdtOptions", "NdtMap", "RegistrationResult", "ndt_align", "score_pose",
+__all__ = ["NdtOptions", "NdtMap", "DEFAULT_GRID_ORIGIN", "RegistrationResult", "ndt_align", "score_pose",
            "gauss_constants", "NEIGHBOR_SEARCHES", "RegisterConfig", "register_clouds"]
 
 NEIGHBOR_SEARCHES = ("DIRECT1", "DIRECT7", "DIRECT26", "RADIUS")
+# Where voxel (0, 0, 0) starts, in metres. Not PCL's (0, 0, 0): man-made and simulated scenes
+# put whole planes on round coordinates (a road at z = 0), and a plane lying on a voxel face
+# turns the DIRECT7 score into a ridge that Newton cannot cross (NdtMap docstring).
+DEFAULT_GRID_ORIGIN = (0.3183, 0.2718, 0.1414)
 MIN_SOURCE_POINTS = 10
 
 
@@ -88,7 +92,7 @@ class NdtOptions:
 
     resolution: float = 1.0
     # coarser resolutions run first (only those larger than ``resolution``); () = single level
-    coarse_to_fine: tuple[float, ...] = (4.0, 2.0)
+    coarse_to_fine: tuple[float, ...] = (8.0, 4.0, 2.0)
     neighbor_search: str = "DIRECT7"
     max_iterations: int = 30                 # Newton iterations per resolution
     transformation_epsilon: float = 1e-3     # m: final Newton step translation for convergence
@@ -98,13 +102,14 @@ class NdtOptions:
     max_rotation_step: float = 0.25          # rad per Newton step
     line_search: bool = True                 # backtracking Armijo line search on each step
     max_line_search_trials: int = 10
-    full_step_below: float = 0.02            # steps under this (x resolution m, rad) skip the line search
+    full_step_below: float = 0.02            # steps under this x resolution (m) and under
+    full_rotation_step_below: float = 0.002  # this (rad) are taken without a line search
     outlier_ratio: float = 0.55
     min_points_per_voxel: int | None = None  # None = the map's (6 unless built otherwise)
     eigenvalue_ratio: float | None = None    # None = the map's (0.01 unless built otherwise)
     coarse_max_points: int = 4000            # source points used at coarse levels (stride subsample)
     min_overlap: float = 0.1                 # fraction of source points near a map voxel
-    min_nvtl_ratio: float = 0.15             # NVTL / (-d1) below this: not a plausible pose
+    min_nvtl_ratio: float = 0.25             # NVTL / (-d1) below this: not a plausible pose
     degeneracy_ratio: float = 0.05           # translation information ratio below this: degenerate
     num_threads: int | None = None           # numba threads; None = numba's default
 
@@ -197,10 +202,17 @@ def _same(a: float, b: float) -> bool:
 
 
 class NdtMap:
-    """Voxel Gaussians of a target cloud at one or more resolutions."""
+    """Voxel Gaussians of a target cloud at one or more resolutions.
+
+    The grid starts at ``grid_origin`` (default ``DEFAULT_GRID_ORIGIN``, a few decimetres off
+    zero): with a grid anchored at 0 (PCL), the simulator's road at z = 0 lies on voxel faces;
+    a point just below a face sees other DIRECT7 neighbours than one just above, so the score
+    has a ridge there and from 0.6 m off the roadside scan "converged" 1.4 m wrong; with the
+    offset it converges from every tested start. Pass ``grid_origin=(0, 0, 0)`` for PCL's grid."""
 
     def __init__(self, resolutions: Sequence[float] | float, *, min_points_per_voxel: int = 6,
-                 eigenvalue_ratio: float = 0.01) -> None:
+                 eigenvalue_ratio: float = 0.01,
+                 grid_origin: Sequence[float] = DEFAULT_GRID_ORIGIN) -> None:
         res = [float(resolutions)] if np.isscalar(resolutions) else [float(r) for r in resolutions]
         if not res or any(not (r > 0 and math.isfinite(r)) for r in res):
             raise UsageError(f"NDT map resolutions must be positive numbers of metres, got {resolutions}")
@@ -211,20 +223,27 @@ class NdtMap:
             raise UsageError(f"eigenvalue_ratio must be in (0, 1], got {eigenvalue_ratio}")
         self.min_points_per_voxel = int(min_points_per_voxel)
         self.eigenvalue_ratio = float(eigenvalue_ratio)
+        self.grid_origin = np.asarray(grid_origin, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(self.grid_origin)):
+            raise UsageError(f"grid_origin must be three finite numbers, got {grid_origin}")
         self._built = sorted(set(res))
         # (resolution, min points, eigenvalue ratio) -> level; the built ones plus derived ones
         self._levels: dict[tuple[float, int, float], VoxelLevel] = {
             (r, self.min_points_per_voxel, self.eigenvalue_ratio):
                 VoxelLevel(r, min_points_per_voxel=self.min_points_per_voxel,
-                           eigenvalue_ratio=self.eigenvalue_ratio) for r in self._built}
+                           eigenvalue_ratio=self.eigenvalue_ratio, origin=self.grid_origin)
+            for r in self._built}
         self.num_points = 0
 
     @classmethod
     def build(cls, points_xyz: np.ndarray, resolutions: Sequence[float] | float, *,
-              min_points_per_voxel: int = 6, eigenvalue_ratio: float = 0.01) -> NdtMap:
-        """Voxel Gaussians of ``points_xyz`` (N,3, target frame) at ``resolutions`` (m)."""
+              min_points_per_voxel: int = 6, eigenvalue_ratio: float = 0.01,
+              grid_origin: Sequence[float] = DEFAULT_GRID_ORIGIN) -> NdtMap:
+        """Voxel Gaussians of ``points_xyz`` (N,3, target frame) at ``resolutions`` (m).
+
+        ``grid_origin`` (m) is where voxel (0, 0, 0) starts; ``(0, 0, 0)`` is PCL's grid."""
         m = cls(resolutions, min_points_per_voxel=min_points_per_voxel,
-                eigenvalue_ratio=eigenvalue_ratio)
+                eigenvalue_ratio=eigenvalue_ratio, grid_origin=grid_origin)
         m.add_points(points_xyz)
         return m
 
@@ -396,7 +415,8 @@ def _optimise_level(ev: _Evaluator, T: np.ndarray, opts: NdtOptions, eps_t: floa
         # Small steps are taken as Newton proposes them: near the optimum Newton converges
         # quadratically, while the score's small jumps (points changing voxels) would make a
         # line search cut the step to nothing and stall short of the optimum.
-        small = nt * scale <= opts.full_step_below * ev.res and nr * scale <= opts.full_step_below
+        small = (nt * scale <= opts.full_step_below * ev.res
+                 and nr * scale <= opts.full_rotation_step_below)
         if not opts.line_search or small or -s_try <= f0 + 1e-4 * slope:
             T, score, g, H = T_try, s_try, g_try, H_try
             stalls = 0

@@ -7,6 +7,11 @@ Gaussians are recomputed; sums relative to the corner keep far-from-origin maps 
 Coarser levels whose edge is an integer multiple of a finer one are derived from the finer
 sums exactly (``VoxelLevel.coarsened``), which is how one map serves coarse-to-fine NDT.
 
+Voxel ``(i, j, k)`` covers ``origin + [i, i+1) r × ...``. PCL anchors the grid at the origin;
+:class:`~v2imap.maps.ndt.NdtMap` offsets it by a few tens of centimetres by default, because a
+DIRECT7 score is discontinuous across voxel faces and man-made scenes put whole planes (a road
+at z = 0, walls at round coordinates) exactly on them when the grid is anchored at 0.
+
 Gaussian model (PCL's, see ``../shared/anchors/registration/NDT_NOTES.md`` §1):
 unbiased covariance ``(Σxx^T - n μμ^T)/(n-1)``; voxels with fewer than
 ``min_points_per_voxel`` points have none; eigenvalues below ``eigenvalue_ratio · λ_max`` are
@@ -30,8 +35,10 @@ class VoxelLevel:
     """Voxel Gaussians at one resolution (edge length in metres)."""
 
     def __init__(self, resolution: float, *, min_points_per_voxel: int = 6,
-                 eigenvalue_ratio: float = 0.01) -> None:
+                 eigenvalue_ratio: float = 0.01, origin=(0.0, 0.0, 0.0)) -> None:
         self.resolution = float(resolution)
+        # voxel (i, j, k) spans origin + [i, i+1) r ... ; every level of one map shares it
+        self.origin = np.ascontiguousarray(np.asarray(origin, dtype=np.float64).reshape(3))
         self.min_points_per_voxel = int(min_points_per_voxel)
         self.eigenvalue_ratio = float(eigenvalue_ratio)
         self.n_voxels = 0
@@ -67,7 +74,7 @@ class VoxelLevel:
     def add_points(self, points_xyz: np.ndarray) -> np.ndarray:
         """Accumulate points (N,3 finite float64); returns the ids of the voxels touched."""
         r = self.resolution
-        ijk = np.floor(points_xyz / r).astype(np.int64)
+        ijk = np.floor((points_xyz - self.origin) / r).astype(np.int64)
         if len(ijk) and (ijk.min() < -pack_ijk_limit or ijk.max() >= pack_ijk_limit):
             from ..errors import InputError
 
@@ -75,7 +82,7 @@ class VoxelLevel:
                              f"at resolution {r} m; shift the cloud nearer to the origin")
         uniq, inv = np.unique(ijk, axis=0, return_inverse=True)
         inv = inv.reshape(-1)
-        rel = points_xyz - ijk * r  # relative to each point's voxel corner: small numbers
+        rel = points_xyz - (self.origin + ijk * r)  # relative to the voxel corner: small numbers
         n = np.bincount(inv, minlength=len(uniq)).astype(np.int64)
         s = np.stack([np.bincount(inv, rel[:, a], len(uniq)) for a in range(3)], axis=1)
         pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -117,7 +124,7 @@ class VoxelLevel:
         with np.errstate(divide="ignore", invalid="ignore"):
             C = np.einsum("nij,nj,nkj->nik", vec, 1.0 / lam, vec)
         ids, mu, C = ids[good], mu[good], C[good]
-        self.means[ids] = mu + self.ijk[ids] * self.resolution
+        self.means[ids] = mu + self.origin + self.ijk[ids] * self.resolution
         self.icov[ids] = np.stack([C[:, a, b] for a, b in idx], axis=1)
         self.valid[ids] = 1
 
@@ -130,7 +137,8 @@ class VoxelLevel:
             self.resolution * factor,
             min_points_per_voxel=(self.min_points_per_voxel if min_points_per_voxel is None
                                   else min_points_per_voxel),
-            eigenvalue_ratio=self.eigenvalue_ratio if eigenvalue_ratio is None else eigenvalue_ratio)
+            eigenvalue_ratio=self.eigenvalue_ratio if eigenvalue_ratio is None else eigenvalue_ratio,
+            origin=self.origin)
         nv = self.n_voxels
         if nv == 0:
             return out
@@ -160,5 +168,5 @@ class VoxelLevel:
     def kernel_args(self) -> tuple:
         """The arrays the score kernels take, in their order."""
         nv = max(self.n_voxels, 1)
-        return (self.table_keys, self.table_vals, self.means[:nv], self.icov[:nv],
+        return (self.origin, self.table_keys, self.table_vals, self.means[:nv], self.icov[:nv],
                 self.valid[:nv])

@@ -50,17 +50,37 @@ Traffic is posed at the frame stamp for the whole sweep (so each object's points
 exactly); only the sensor's own motion is swept.
 """
 
-from .camera import Render, RenderOptions, pixel_rays, render_image, undistort_pixels
+from .camera import Render, RenderOptions, pixel_rays, render_image, scale_camera, undistort_pixels
 from .lidar import HDL32E, VLP16, LidarModel, LidarSweep, deskew_scan, simulate_scan, simulate_sweep
 from .raycast import Hits, RayCaster
-from .scene import (IntersectionLayout, Scene, SceneMesh, box_mesh, build_intersection,
-                    cylinder_mesh, merge_parts, prism_mesh, sample_surface, sphere_mesh,
-                    static_scene_points)
-from .traffic import (T0_NS, Actor, ObjectState, Rig, Scenario, build_scenario, default_camera,
-                      roadside_pose, scenario, vehicle_trajectory)
+from .scene import (
+                    IntersectionLayout,
+                    Scene,
+                    SceneMesh,
+                    box_mesh,
+                    build_intersection,
+                    cylinder_mesh,
+                    merge_parts,
+                    prism_mesh,
+                    sample_surface,
+                    sphere_mesh,
+                    static_scene_points,
+)
+from .traffic import (
+                    T0_NS,
+                    Actor,
+                    ObjectState,
+                    Rig,
+                    Scenario,
+                    build_scenario,
+                    default_camera,
+                    roadside_pose,
+                    scenario,
+                    vehicle_trajectory,
+)
 
 __all__ = [
-    "Render", "RenderOptions", "pixel_rays", "render_image", "undistort_pixels",
+    "Render", "RenderOptions", "pixel_rays", "render_image", "scale_camera", "undistort_pixels",
     "HDL32E", "VLP16", "LidarModel", "LidarSweep", "deskew_scan", "simulate_scan", "simulate_sweep",
     "Hits", "RayCaster",
     "IntersectionLayout", "Scene", "SceneMesh", "box_mesh", "build_intersection", "cylinder_mesh",

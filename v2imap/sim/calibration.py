@@ -46,7 +46,8 @@ def lidar_beams(model: str) -> tuple[np.ndarray, float]:
 class CalibScenarioConfig:
     cols: int = 9
     rows: int = 7
-    square: float = 0.12
+    square: float = 0.15
+    plate_margin: float = 0.5           # white margin around the pattern, in squares per side
     lidar: str = "hdl32e"
     n_views: int = 10
     min_range: float = 3.0
@@ -74,7 +75,9 @@ class CalibScenarioConfig:
 
     @property
     def board(self) -> BoardSpec:
-        return BoardSpec(self.cols, self.rows, self.square)
+        m = 2 * self.plate_margin + 1
+        return BoardSpec(self.cols, self.rows, self.square, width=(self.cols + m) * self.square,
+                         height=(self.rows + m) * self.square)
 
     @property
     def camera(self) -> CameraModel:
@@ -207,7 +210,9 @@ def _simulate_scan(rng: np.random.Generator, cfg: CalibScenarioConfig, T_lidar_b
 
 
 class _Renderer:
-    """Per-pixel viewing rays of a distorted camera, computed once, reused for every view."""
+    """Per-pixel viewing rays of a distorted camera (undistorted normalized coordinates of every
+    sub-pixel sample), computed once and reused for every view. A board point seen by a ray
+    follows from the plane's homography: [x_b, y_b, 1] ~ [r1 r2 t]⁻¹ [x_n, y_n, 1]."""
 
     def __init__(self, camera: CameraModel, ss: int) -> None:
         import cv2
@@ -219,8 +224,8 @@ class _Renderer:
         U, V = np.meshgrid(u, v)
         pix = np.stack([U.ravel(), V.ravel()], axis=1).reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
-        norm = cv2.undistortPoints(pix, camera.K, camera.dist, criteria=crit).reshape(-1, 2)
-        self.rays = np.hstack([norm, np.ones((len(norm), 1))]).astype(np.float64)
+        norm = cv2.undistortPoints(pix, camera.K, camera.dist, criteria=crit)
+        self.norm = norm.reshape(camera.height * ss, camera.width * ss, 2).astype(np.float32)
 
     def render(self, rng: np.random.Generator, T_camera_board: np.ndarray, board: BoardSpec,
                noise: float) -> np.ndarray:
@@ -234,20 +239,23 @@ class _Renderer:
         u0, v0 = np.clip(np.floor(uv.min(axis=0)).astype(int) - 3, 0, [cam.width, cam.height])
         u1, v1 = np.clip(np.ceil(uv.max(axis=0)).astype(int) + 3, 0, [cam.width, cam.height])
         if u1 > u0 and v1 > v0:
-            rays = self.rays.reshape(cam.height * ss, cam.width * ss, 3)[v0 * ss:v1 * ss, u0 * ss:u1 * ss]
-            w, h = board.plate_size
-            s, local = _hit_rect(np.zeros(3), rays.reshape(-1, 3), T_camera_board, (w / 2, h / 2),
-                                 board.plate_centre()[:2])
-            on = np.isfinite(s)
+            m = self.norm[v0 * ss:v1 * ss, u0 * ss:u1 * ss]
+            R, t = T_camera_board[:3, :3], T_camera_board[:3, 3]
+            Hinv = np.linalg.inv(np.column_stack([R[:, 0], R[:, 1], t])).astype(np.float32)
+            xn, yn = m[..., 0], m[..., 1]
+            w = Hinv[2, 0] * xn + Hinv[2, 1] * yn + Hinv[2, 2]
+            bx = (Hinv[0, 0] * xn + Hinv[0, 1] * yn + Hinv[0, 2]) / w
+            by = (Hinv[1, 0] * xn + Hinv[1, 1] * yn + Hinv[1, 2]) / w
+            # the board is seen only by rays that meet its plane in front of the camera
+            front = (w * np.float32(np.sign(np.linalg.det(np.column_stack([R[:, 0], R[:, 1], t]))))) > 0
+            w_, h_ = board.plate_size
+            c = board.plate_centre()
+            on = front & (np.abs(bx - c[0]) <= w_ / 2) & (np.abs(by - c[1]) <= h_ / 2)
             sq = board.square
-            # checker texture: the first inner corner is at the board origin; squares extend
-            # one square beyond the outer inner corners
-            gx, gy = local[:, 0] / sq, local[:, 1] / sq
+            gx, gy = bx / sq, by / sq
             in_pattern = (gx > -1) & (gx < board.cols) & (gy > -1) & (gy < board.rows)
             black = ((np.floor(gx) + np.floor(gy)) % 2 == 0) & in_pattern
-            val = np.full(len(s), 110.0)
-            val[on] = 235.0
-            val[on & black] = 25.0
+            val = np.where(on, np.where(black, np.float32(25.0), np.float32(235.0)), np.float32(110.0))
             img[v0:v1, u0:u1] = val.reshape(v1 - v0, ss, u1 - u0, ss).mean(axis=(1, 3))
         img = cv2.GaussianBlur(img, (0, 0), 0.6)
         img = img + rng.normal(0.0, noise, img.shape)
@@ -291,7 +299,10 @@ def simulate_calibration(cfg: CalibScenarioConfig = CalibScenarioConfig()) -> Ca
         # what a careful user does: the board turned 45° (diamond) wherever upright it would
         # be cut by too few rings, otherwise upright and tilted in the configured share
         upright_rings = min(board.plate_size) / (lo * el_spacing)
-        tilted = upright_rings < 7.5 or len(views) < n_tilted
+        diamond_fits = np.hypot(*board.plate_size) / 2 < lo * np.tan(np.radians(
+            min(-elev[0], elev[-1]) - 2.0))
+        n_tilted_done = sum(v.tilted for v in views)
+        tilted = bool(upright_rings < 7.5 or (diamond_fits and n_tilted_done < n_tilted))
         T_lidar_board = _board_pose_lidar(rng, cfg, (lo, min(lo + 0.6, cfg.max_range)), tilted,
                                           T_lidar_camera)
         T_camera_board = T_camera_lidar @ T_lidar_board

@@ -19,7 +19,7 @@ from ..calib.model import CameraModel
 from .raycast import RayCaster
 from .scene import Scene
 
-__all__ = ["RenderOptions", "Render", "render_image", "pixel_rays", "undistort_pixels"]
+__all__ = ["RenderOptions", "Render", "render_image", "pixel_rays", "undistort_pixels", "scale_camera"]
 
 
 @dataclass(frozen=True)
@@ -29,7 +29,7 @@ class RenderOptions:
     noise in grey levels; ``sun_dir``: direction *towards* the sun in the world frame."""
 
     aa: int = 4
-    edge_threshold: float = 0.08
+    edge_threshold: float = 0.06
     noise_sigma: float = 1.0
     ambient: float = 0.45
     diffuse: float = 0.65
@@ -45,6 +45,21 @@ class Render:
     image: np.ndarray
     mesh_index: np.ndarray
     depth: np.ndarray
+
+
+def scale_camera(camera: CameraModel, width: int, height: int) -> CameraModel:
+    """The same lens on a sensor of ``width`` x ``height`` pixels (binning): same field of view,
+    focal length and principal point scaled; distortion unchanged."""
+    if (width, height) == (camera.width, camera.height):
+        return camera
+    sx, sy = width / camera.width, height / camera.height
+    K = camera.K.copy()
+    K[0] *= sx
+    K[1] *= sy
+    # pixel centres sit at integer coordinates: a scaled pixel u covers (u + 0.5) / s - 0.5
+    K[0, 2] = (camera.K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (camera.K[1, 2] + 0.5) * sy - 0.5
+    return CameraModel(K, camera.dist, width, height, camera.model, camera.frame_id)
 
 
 def undistort_pixels(camera: CameraModel, pixels_uv: np.ndarray) -> np.ndarray:
@@ -173,8 +188,10 @@ def render_image(scene: Scene | RayCaster, camera: CameraModel, T_world_camera: 
     ids = mesh_index.reshape(H, W)
     if opts.aa > 1:
         edge = np.zeros((H, W), dtype=bool)
+        # colour steps on luminance (one channel: three times less work than per channel)
+        lum = (img @ np.array([0.3, 0.59, 0.11])).astype(np.float32)
         for axis in (0, 1):
-            dc = np.abs(np.diff(img, axis=axis)).max(axis=2) > opts.edge_threshold
+            dc = np.abs(np.diff(lum, axis=axis)) > opts.edge_threshold
             di = np.diff(ids, axis=axis) != 0
             e = dc | di
             if axis == 0:
@@ -192,8 +209,8 @@ def render_image(scene: Scene | RayCaster, camera: CameraModel, T_world_camera: 
             uv = np.stack([(uu[:, None] + ou[None]).ravel(), (vv[:, None] + ov[None]).ravel()], axis=1)
             sub, _, _ = _shade(caster, t, pixel_rays(camera, uv) @ R.T, opts)
             img[vv, uu] = sub.reshape(len(vv), s * s, 3).mean(axis=1)
-    out = img * 255.0
+    out = (img * 255.0).astype(np.float32)
     if rng is not None and opts.noise_sigma > 0:
-        out = out + rng.standard_normal(out.shape) * opts.noise_sigma
+        out += rng.standard_normal(out.shape, dtype=np.float32) * np.float32(opts.noise_sigma)
     image = np.clip(np.rint(out), 0, 255).astype(np.uint8)
     return Render(image, ids, depth.reshape(H, W))

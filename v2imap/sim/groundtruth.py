@@ -133,7 +133,7 @@ def sensor_truth(scn: Scenario, rig_name: str, stamp_ns: int, scene: Scene | Non
     counts: dict[int, int] = {}
     if sweep is not None:
         ids, n = np.unique(sweep.track_id[sweep.track_id >= 0], return_counts=True)
-        counts = {int(i): int(c) for i, c in zip(ids, n)}
+        counts = {int(i): int(c) for i, c in zip(ids, n, strict=True)}
     out = SensorTruth(rig_name, int(stamp_ns), rig.lidar_frame)
     reach = rig.lidar_model.max_range
     for state in scn.states(stamp_ns):

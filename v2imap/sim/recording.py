@@ -38,10 +38,9 @@ from typing import Any
 import numpy as np
 
 from ..errors import UsageError
-from ..geometry import invert_T
 from ..scan import Scan
 from ..trajectory import Trajectory
-from .camera import RenderOptions, render_image
+from .camera import RenderOptions, render_image, scale_camera
 from .groundtruth import SensorTruth, sensor_truth
 from .lidar import simulate_sweep
 from .scene import static_scene_points
@@ -79,7 +78,7 @@ class SimulateConfig:
     # pass 1920x1080 for full resolution
     image_width: int = 960
     image_height: int = 540
-    antialias: int = 3
+    antialias: int = 2             # sub-samples per axis on edge pixels
     static_spacing: float = 0.2
     previews: bool = True
 
@@ -109,18 +108,6 @@ def bag_path(out: Path, fmt: str) -> Path:
 def _rng(seed: int, frame: int, stream: int) -> np.random.Generator:
     # one independent stream per (frame, sensor): the order of work does not change the output
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(frame), int(stream), 77]))
-
-
-def _scaled_camera(camera, width: int, height: int):
-    from ..calib.model import CameraModel
-
-    if (width, height) == (camera.width, camera.height):
-        return camera
-    sx, sy = width / camera.width, height / camera.height
-    K = camera.K.copy()
-    K[0] *= sx
-    K[1] *= sy
-    return CameraModel(K, camera.dist, width, height, camera.model, camera.frame_id)
 
 
 def _box_rows(frame: int, stamp: int, boxes, *, camera: bool = False) -> list[str]:
@@ -160,7 +147,7 @@ def simulate_intersection(cfg: SimulateConfig, out: Path, *,
     t_start = time.perf_counter()
     out = Path(out)
     scn = build_scenario(cfg.seed, cfg.frames, rate_hz=cfg.rate_hz)
-    cams = {r: _scaled_camera(scn.rig(r).camera, cfg.image_width, cfg.image_height) for r in RIGS}
+    cams = {r: scale_camera(scn.rig(r).camera, cfg.image_width, cfg.image_height) for r in RIGS}
     gt = out / "ground_truth"
     render_opts = RenderOptions(aa=cfg.antialias)
     timings = {"lidar_s": 0.0, "camera_s": 0.0, "truth_s": 0.0, "bag_s": 0.0}

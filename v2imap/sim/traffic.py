@@ -21,8 +21,16 @@ from ..detect.boxes import Box3D
 from ..geometry import T_from_xyzrpy, invert_T, make_T
 from ..trajectory import Trajectory
 from .lidar import HDL32E, VLP16, LidarModel
-from .scene import (IntersectionLayout, Scene, SceneMesh, box_mesh, build_intersection,
-                    ground_height, merge_parts, sphere_mesh)
+from .scene import (
+    IntersectionLayout,
+    Scene,
+    SceneMesh,
+    box_mesh,
+    build_intersection,
+    ground_height,
+    merge_parts,
+    sphere_mesh,
+)
 
 __all__ = [
     "CLASSES",
@@ -177,7 +185,7 @@ def default_camera(frame_id: str, *, width: int = 1920, height: int = 1080,
 def object_mesh(label: str, size_lwh: np.ndarray, color: tuple[float, float, float],
                 track_id: int) -> SceneMesh:
     """A class-shaped mesh in its box frame whose bounding box is exactly ``size_lwh``."""
-    l, w, h = (float(v) for v in size_lwh)
+    l, w, h = (float(v) for v in size_lwh)  # noqa: E741 (KITTI's l w h)
     z0 = -h / 2
     parts = []
     if label in ("Car", "Van"):
@@ -227,7 +235,9 @@ def object_mesh(label: str, size_lwh: np.ndarray, color: tuple[float, float, flo
     v = (v - (lo + hi) / 2) * (2 * target / np.maximum(hi - lo, 1e-9))
     refl = {"Pedestrian": 0.35, "Cyclist": 0.4}.get(label, 0.55)
 
-    def paint(points: np.ndarray, base=np.asarray(color, dtype=float), hh=h, lab=label) -> np.ndarray:
+    base_rgb = np.asarray(color, dtype=float)
+
+    def paint(points: np.ndarray, base=base_rgb, hh=h, lab=label) -> np.ndarray:
         rgb = np.broadcast_to(base, (len(points), 3)).copy()
         z = points[:, 2]
         if lab in ("Car", "Van"):

@@ -1,0 +1,190 @@
+"""The built-in background detector: kernels against their numpy twins, box fitting, levelling,
+deskewing, and detection on the simulated intersection against its exact ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from v2imap.detect.background import (
+    BackgroundModel,
+    BackgroundOptions,
+    bev_clusters,
+    bev_clusters_numpy,
+    classify_size,
+    deskew_points,
+    detect_background,
+    fit_lshape,
+    level_transform,
+    occupied,
+    occupied_numpy,
+    voxel_keys,
+)
+from v2imap.errors import InputError
+from v2imap.geometry import T_from_xyzrpy, invert_T, transform_points
+from v2imap.trajectory import Trajectory
+
+
+def test_occupancy_kernel_matches_numpy_twin():
+    rng = np.random.default_rng(0)
+    mp = rng.uniform(-20, 20, (5000, 3))
+    q = rng.uniform(-22, 22, (20000, 3))
+    origin = np.floor(mp.min(axis=0))
+    keys = np.unique(voxel_keys(mp, origin, 0.5))
+    qk = voxel_keys(q, origin, 0.5)
+    for radius in (0, 1):
+        a = occupied(qk, keys, radius)
+        b = occupied_numpy(qk, keys, radius)
+        np.testing.assert_array_equal(a, b)
+    # radius 0 is exact voxel membership
+    assert occupied(voxel_keys(mp[:10], origin, 0.5), keys, 0).all()
+
+
+@pytest.mark.parametrize("reach", [1, 2])
+def test_bev_cluster_kernel_matches_numpy_twin(reach):
+    rng = np.random.default_rng(reach)
+    centres = rng.uniform(-30, 30, (40, 2))
+    pts = np.vstack([c + rng.normal(0, 0.4, (50, 2)) for c in centres])
+    pts = pts[rng.permutation(len(pts))]
+    a = bev_clusters(pts, 0.3, reach)
+    b = bev_clusters_numpy(pts, 0.3, reach)
+    np.testing.assert_array_equal(a, b)
+    assert a[0] == 0 and a.max() + 1 == len(np.unique(a))
+
+
+def test_lshape_recovers_heading_and_extent():
+    rng = np.random.default_rng(1)
+    yaw = np.radians(23.0)
+    l, w = 4.4, 1.8
+    # two visible faces of a rectangle (an L), 2 cm noise
+    s = rng.uniform(0, 1, 300)
+    face1 = np.c_[s * l - l / 2, np.full_like(s, -w / 2)]
+    face2 = np.c_[np.full_like(s, l / 2), s * w - w / 2]
+    local = np.vstack([face1, face2]) + rng.normal(0, 0.02, (600, 2))
+    R = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    pts = local @ R.T + [10.0, 5.0]
+    theta, e1, e2 = fit_lshape(pts)
+    assert abs(np.degrees(np.angle(np.exp(4j * (theta - yaw)))) / 4) < 1.5
+    ext = sorted([e1[1] - e1[0], e2[1] - e2[0]])
+    np.testing.assert_allclose(ext, [w, l], atol=0.1)
+
+
+def test_classify_size():
+    assert classify_size(4.4, 1.8, 1.5) == "Car"
+    assert classify_size(5.2, 2.0, 2.2) == "Van"
+    assert classify_size(9.0, 2.5, 3.4) == "Truck"
+    assert classify_size(0.6, 0.5, 1.75) == "Pedestrian"
+    assert classify_size(1.8, 0.6, 1.75) == "Cyclist"
+    assert classify_size(20.0, 10.0, 4.0) is None      # a building
+    assert classify_size(0.3, 0.3, 4.4) is None        # a pole
+
+
+def test_level_transform_recovers_tilt():
+    rng = np.random.default_rng(2)
+    ground = np.c_[rng.uniform(-40, 40, (20000, 2)), rng.normal(0, 0.02, 20000)]
+    wall = np.c_[rng.uniform(-40, 40, 3000), np.full(3000, 15.0), rng.uniform(0, 8, 3000)]
+    pts = np.vstack([ground, wall])
+    T_tilt = T_from_xyzrpy(0, 0, 0, np.radians(2.0), np.radians(-6.0), np.radians(30.0))
+    L = level_transform(transform_points(T_tilt, pts))
+    level = transform_points(L @ T_tilt, ground)
+    assert np.std(level[:, 2]) < 0.03             # the ground is flat again
+    assert np.degrees(np.arccos(np.clip((L @ T_tilt)[2, 2], -1, 1))) < 0.1
+
+
+def test_deskew_points_matches_exact_motion():
+    rng = np.random.default_rng(3)
+    stamps = np.array([0, 100_000_000, 200_000_000], dtype=np.int64)
+    poses = np.stack([T_from_xyzrpy(1.0 * i, 0.2 * i, 0, 0, 0, np.radians(3.0 * i)) for i in range(3)])
+    traj = Trajectory(stamps, poses)
+    world = rng.uniform(-20, 20, (500, 3))
+    dt = rng.integers(0, 100_000_000, 500)
+    # each point seen from the pose at its own time
+    local = np.stack([transform_points(invert_T(traj.pose_at(int(t))), p[None])[0] for p, t in zip(world, dt, strict=True)])
+    out = deskew_points(local, dt, 0, traj)
+    np.testing.assert_allclose(out, transform_points(invert_T(poses[0]), world), atol=1e-9)
+
+
+def test_map_too_small_is_refused():
+    with pytest.raises(InputError, match="too few to be a background"):
+        BackgroundModel.from_map(np.zeros((10, 3)))
+
+
+@pytest.fixture(scope="module")
+def roadside_run():
+    """Seed 11 (not used while tuning): a background map from 3 static scans of the roadside
+    sensor in its first frame (as build-map's map frame), then 4 scans with traffic."""
+    from v2imap.sim import build_scenario, simulate_sweep
+    from v2imap.sim.groundtruth import sensor_truth
+    from v2imap.sim.lidar import simulate_scan
+
+    scn = build_scenario(11, frames=20)
+    rng = np.random.default_rng(11)
+    st = scn.stamps_ns
+    moving = tuple(a.track_id for a in scn.actors if a.speed != 0.0 or a.role == "ego")
+    T_map_world = invert_T(scn.roadside_T_world_lidar(int(st[0])))
+    mp = []
+    for s in st[:3]:
+        T = T_map_world @ scn.roadside_T_world_lidar(int(s))
+        scan = simulate_scan(scn.scene_at(int(s), exclude_track_ids=moving), scn.roadside_T_world_lidar(int(s)),
+                             scn.roadside.lidar_model, rng)
+        mp.append(transform_points(T, scan.points_xyz))
+    model = BackgroundModel.from_map(np.vstack(mp))
+    frames = []
+    for s in st[::5]:
+        s = int(s)
+        T_w = scn.roadside_T_world_lidar(s)
+        scene = scn.scene_at(s)
+        sw = simulate_sweep(scene, T_w, scn.roadside.lidar_model, rng)
+        truth = sensor_truth(scn, "roadside", s, scene, sweep=sw)
+        frames.append((sw.scan.points_xyz, T_map_world @ T_w, truth.lidar_boxes))
+    return model, frames
+
+
+def test_roadside_detection_against_ground_truth(roadside_run):
+    from v2imap.detect.kitti_eval import KittiEvalOptions, evaluate_kitti
+    from v2imap.io.kitti_labels import boxes_to_labels
+
+    model, frames = roadside_run
+    G, D = [], []
+    kernels = None
+    for pts, T, gt in frames:
+        det = detect_background(pts, T, model, BackgroundOptions())
+        if kernels is None:  # the numpy twins give the same boxes
+            twin = detect_background(pts, T, model, BackgroundOptions(use_kernels=False))
+            kernels = [(b.label, tuple(np.round(b.center_xyz, 6))) for b in det.boxes]
+            assert kernels == [(b.label, tuple(np.round(b.center_xyz, 6))) for b in twin.boxes]
+        gt = [b for b in gt if np.linalg.norm(b.center_xyz[:2]) <= 50]
+        for b in gt:
+            if b.extra["num_points"] < 5:
+                b.occlusion = 3
+        det_b = [b for b in det.boxes if np.linalg.norm(b.center_xyz[:2]) <= 50]
+        g, d = boxes_to_labels(gt), boxes_to_labels(det_b)
+        g.bbox[:] = (0, 0, 100, 100)
+        d.bbox[:] = (0, 0, 100, 100)
+        G.append(g)
+        D.append(d)
+    res = evaluate_kitti(G, D, KittiEvalOptions(classes=("Car",), overlap_sets=("loose",)))
+    ap = res.results["Car"]["loose"]["R40"]["3d"]
+    assert res.num_gt["Car"]["moderate"] >= 30
+    # measured 86-95 on held-out seeds (docs/readme/70-detect-fuse.md); the margin is for
+    # simulator changes, not for the detector
+    assert ap["moderate"] >= 75.0, ap
+
+
+def test_static_scan_gives_no_moving_objects(roadside_run):
+    model, frames = roadside_run
+    pts, T, _ = frames[0]
+    # a scan made of the map's own points (voxel centres, in the sensor frame) is all
+    # background: no foreground box may come out of it
+    own = transform_points(invert_T(T), transform_points(np.linalg.inv(model.T_level_map),
+                                                         _map_points_from(model)))
+    det = detect_background(own, T, model, BackgroundOptions(static_objects=False))
+    assert len(det.boxes) == 0
+
+
+def _map_points_from(model: BackgroundModel) -> np.ndarray:
+    """Voxel centres of the model (level frame)."""
+    k = model.sorted_keys
+    off = 1 << 20
+    idx = np.stack([(k >> 42) & ((1 << 21) - 1), (k >> 21) & ((1 << 21) - 1), k & ((1 << 21) - 1)], axis=1) - off
+    return (idx + 0.5) * model.voxel + model.origin

@@ -1,0 +1,208 @@
+"""Localization in a roadside map: global initialization, tracking accuracy, dropouts,
+kidnapping, health gates, kernels vs their numpy twins, bad inputs. Ground truth is the
+simulator's; the map is what the roadside HDL-32E sees of the static scene, in its own frame
+(as build-map makes it: the map frame is the first roadside LiDAR frame)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from v2imap.errors import InputError, UsageError
+from v2imap.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg
+from v2imap.maps import _localize_kernels as K
+from v2imap.maps.localize import (LocalizationMap, LocalizeOptions, Localizer, SearchRegion,
+                                  localize_scans, prepare_scan)
+from v2imap.scan import Scan
+from v2imap.sim import HDL32E, VLP16, build_scenario, simulate_scan
+
+SEED = 1
+FRAMES = 40
+
+
+def _voxel_unique(P: np.ndarray, voxel: float) -> np.ndarray:
+    k = np.unique(np.floor(P / voxel).astype(np.int64), axis=0, return_index=True)[1]
+    return P[np.sort(k)]
+
+
+@pytest.fixture(scope="module")
+def world():
+    return make_world()
+
+
+def make_world(seed: int = SEED, frames: int = FRAMES) -> dict:
+    scn = build_scenario(seed, frames)
+    rng = np.random.default_rng(7)
+    caster = scn.scene.caster()
+    T_world_map = scn.T_world_mount @ scn.roadside.T_platform_lidar
+    # static roadside map: three sweeps of the empty scene, in the roadside LiDAR frame
+    P = np.vstack([simulate_scan(caster, T_world_map, HDL32E, rng).points_xyz for _ in range(3)])
+    lmap = LocalizationMap.build(_voxel_unique(P, 0.1))
+    scans, gt = [], []
+    for st in scn.stamps_ns:
+        st = int(st)
+        T0 = scn.vehicle_T_world_lidar(st)
+        T1 = scn.vehicle_T_world_lidar(st + VLP16.period_ns)
+        scans.append(simulate_scan(scn.scene_at(st, exclude_track_ids=(0,)), T0, VLP16, rng,
+                                   stamp_ns=st, T_world_lidar_end=T1, frame_id="vehicle_lidar"))
+        gt.append(invert_T(T_world_map) @ T0)
+    return {"scn": scn, "lmap": lmap, "T_world_map": T_world_map, "scans": scans, "gt": gt,
+            "caster": caster}
+
+
+def _err(T, G):
+    return float(np.linalg.norm(T[:3, 3] - G[:3, 3])), rotation_angle_deg(invert_T(G) @ T)
+
+
+# ---------------------------------------------------------------------------- kernels
+
+
+def test_kernels_match_numpy_twins():
+    rng = np.random.default_rng(0)
+    field = rng.random((60, 80)).astype(np.float32)
+    origin = np.array([-10.0, -5.0])
+    pts = rng.uniform(-8, 8, (50, 2))
+    yaws = np.linspace(0, 2 * np.pi, 13, endpoint=False)
+    cand = rng.uniform(-5, 20, (30, 2))
+    a = K.grid_scores(field, origin, 0.5, pts, yaws, cand)
+    b = K.grid_scores_numpy(field, origin, 0.5, pts, yaws, cand)
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    poses = np.column_stack([cand, rng.uniform(-np.pi, np.pi, len(cand))])
+    np.testing.assert_allclose(K.pose_scores(field, origin, 0.5, pts, poses),
+                               K.pose_scores_numpy(field, origin, 0.5, pts, poses), rtol=1e-5, atol=1e-6)
+    # a point set lying exactly on the field's only bright cells scores 1 at the right pose
+    f = np.zeros((40, 40), np.float32)
+    f[10, 20] = f[25, 5] = 1.0
+    pts2 = np.array([[20.5, 10.5], [5.5, 25.5]]) * 0.5 - 3.0      # cell centres, shifted by -3
+    s = K.pose_scores(f, np.zeros(2), 0.5, pts2, np.array([[3.0, 3.0, 0.0], [3.2, 3.0, 0.0], [0, 0, 0]]))
+    assert s[0] == pytest.approx(1.0) and s[1] == pytest.approx(1.0) and s[2] == 0.0
+
+
+# ---------------------------------------------------------------------------- bad input
+
+
+def test_region_parse_and_errors():
+    r = SearchRegion.parse("1 2 30")
+    assert r.center_xy == (1.0, 2.0) and r.radius == 30.0
+    assert r.contains(np.array([[1, 31], [1, 33]])).tolist() == [True, False]
+    b = SearchRegion.parse("-5, -5, 5, 5")
+    assert b.contains(np.array([[0, 0], [6, 0]])).tolist() == [True, False]
+    with pytest.raises(UsageError, match=r'--region takes "x y radius" or "xmin ymin xmax ymax"'):
+        SearchRegion.parse("1 2")
+    with pytest.raises(UsageError, match="--region takes"):
+        SearchRegion.parse("0 0 -3")
+    with pytest.raises(UsageError, match="voxel must be > 0 m"):
+        LocalizeOptions(voxel=0)
+
+
+def test_map_too_small():
+    with pytest.raises(InputError, match="the map has 10 finite points; a localization map needs at least 1000"):
+        LocalizationMap.build(np.zeros((10, 3)))
+
+
+def test_stamp_needed_for_dropped_frame(world):
+    with pytest.raises(UsageError, match=r"a dropped frame \(None\) needs its stamp"):
+        localize_scans([None], world["lmap"])
+
+
+# ---------------------------------------------------------------------------- global search
+
+
+def test_level_frame_matches_the_true_ground(world):
+    """The map frame is the tilted roadside LiDAR frame; the fitted level frame's z axis must be
+    the world's up axis and its origin on the road."""
+    T_world_level = world["T_world_map"] @ world["lmap"].T_map_level
+    up = T_world_level[:3, 2]
+    assert math.degrees(math.acos(np.clip(up[2], -1, 1))) < 0.3
+    assert abs(T_world_level[2, 3]) < 0.1
+
+
+def test_global_initialization_anywhere_on_the_roads(world):
+    scn, lmap = world["scn"], world["lmap"]
+    loc = Localizer(lmap)
+    rng = np.random.default_rng(11)
+    hw = scn.layout.half_width
+    correct = 0
+    trials = 8
+    for _ in range(trials):
+        along, across = rng.uniform(-45, 45), rng.uniform(-hw + 1, hw - 1)
+        x, y = (along, across) if rng.random() < 0.5 else (across, along)
+        Tw = T_from_xyzrpy(x, y, 1.65, 0, 0, rng.uniform(-np.pi, np.pi))
+        G = invert_T(world["T_world_map"]) @ Tw
+        scan = simulate_scan(world["caster"], Tw, VLP16, rng)
+        prep = prepare_scan(scan.points_xyz, loc.o, loc.rng)
+        best, why = loc._pick(loc.search(prep), 0, global_=True)
+        if best is not None:
+            e, a = _err(best.T_map_lidar, G)
+            correct += e < 0.2 and a < 1.0
+    assert correct >= trials - 1
+
+
+def test_region_restricts_the_search(world):
+    """A region that excludes the true position cannot yield it."""
+    lmap = world["lmap"]
+    G = world["gt"][20]
+    far = SearchRegion(center_xy=(float(G[0, 3]) + 60.0, float(G[1, 3])), radius=5.0)
+    loc = Localizer(lmap, LocalizeOptions(region=far))
+    prep = prepare_scan(world["scans"][20].points_xyz, loc.o, loc.rng)
+    for h in loc.search(prep):
+        assert np.linalg.norm(h.T_map_lidar[:2, 3] - G[:2, 3]) > 20.0
+
+
+# ---------------------------------------------------------------------------- tracking
+
+
+def test_tracking_accuracy_from_automatic_start(world):
+    res = localize_scans(world["scans"], world["lmap"])
+    states = [f.state for f in res.frames]
+    assert states[0] == "init" and res.init_frame == 0
+    assert all(s in ("tracking", "init") for s in states), states
+    et, er = zip(*[_err(f.T_map_lidar, G) for f, G in zip(res.frames, world["gt"], strict=True)])
+    assert math.sqrt(np.mean(np.square(et))) <= 0.05
+    assert math.sqrt(np.mean(np.square(er))) <= 0.1
+    f = res.frames[10]
+    assert f.covariance.shape == (6, 6) and np.all(np.isfinite(f.std_xyz_m))
+    msg = f.pose_message()
+    assert msg["valid"] and len(msg["covariance"]) == 36 and msg["stamp_ns"] == f.stamp_ns
+
+
+def test_dropout_bridged_and_recovered(world):
+    scans = list(world["scans"])
+    stamps = [s.stamp_ns for s in scans]
+    for i in range(15, 25):
+        scans[i] = None
+    scans[27] = Scan(np.zeros((0, 3)), stamps[27])     # an empty frame too
+    res = localize_scans(scans, world["lmap"], stamps_ns=stamps)
+    assert [f.state for f in res.frames[15:25]] == ["bridged"] * 10
+    assert res.frames[15].reason == "dropped frame"
+    assert res.frames[27].state == "bridged" and "empty frame" in res.frames[27].reason
+    # bridged frames carry a growing covariance
+    assert res.frames[24].std_xyz_m[0] > res.frames[15].std_xyz_m[0]
+    back = [i for i in range(25, 30) if res.frames[i].state in ("tracking", "recovered")
+            and _err(res.frames[i].T_map_lidar, world["gt"][i])[0] < 0.1]
+    assert back and back[0] <= 25 + 4
+
+
+def test_kidnap_detected_and_recovered(world):
+    loc = Localizer(world["lmap"])
+    frames = []
+    for i, scan in enumerate(world["scans"]):
+        if i == 20:
+            loc.perturb(T_from_xyzrpy(3.0 * math.cos(0.7), 3.0 * math.sin(0.7), 0, 0, 0,
+                                      math.radians(20)))
+        frames.append(loc.process(scan))
+    assert frames[20].state in ("recovered", "lost")
+    assert "vs prediction" in frames[20].reason or "nvtl" in frames[20].reason
+    good = [i for i in range(20, 25) if _err(frames[i].T_map_lidar, world["gt"][i])[0] < 0.1]
+    assert good and good[0] <= 24
+    assert all(_err(f.T_map_lidar, G)[0] < 0.1 for f, G in zip(frames[25:], world["gt"][25:], strict=True))
+
+
+def test_given_init_pose(world):
+    G = world["gt"][0]
+    init = G @ T_from_xyzrpy(1.0, -0.8, 0.1, 0, 0, math.radians(8))
+    res = localize_scans(world["scans"][:5], world["lmap"], init_T_map_lidar=init)
+    assert res.frames[0].state == "init" and res.frames[0].source == "init"
+    assert _err(res.frames[4].T_map_lidar, world["gt"][4])[0] < 0.05

@@ -1,0 +1,236 @@
+"""``v2imap calibrate``: camera intrinsics, camera–LiDAR extrinsics, and conversion between the
+calibration file conventions of ROS, OpenCV, Autoware, OpenCalib, KITTI and COLMAP."""
+
+from __future__ import annotations
+
+import contextlib
+
+import click
+
+from ._common import force_option
+
+__all__ = ["command"]
+
+
+def _parse_pair(text: str | None, what: str) -> tuple[float, float] | None:
+    from ..errors import UsageError
+
+    if text is None:
+        return None
+    parts = text.lower().replace("×", "x").replace(",", "x").split("x")
+    try:
+        a, b = (float(p) for p in parts)
+    except ValueError:
+        raise UsageError(f"{what} takes two numbers like 1.2x0.9, got {text!r}") from None
+    return a, b
+
+
+def _board_options(f):
+    f = click.option("--board", "board", required=True, metavar="COLSxROWS",
+                     help="Inner corners, e.g. 9x7 (a 10x8-square chessboard).")(f)
+    f = click.option("--square", type=float, required=True, help="Square side in metres.")(f)
+    f = click.option("--charuco", is_flag=True, help="The board is a ChArUco board.")(f)
+    f = click.option("--marker", type=float, default=None,
+                     help="ChArUco marker side in metres (default 0.7 × square).")(f)
+    f = click.option("--dictionary", default="DICT_4X4_250", show_default=True,
+                     help="ChArUco ArUco dictionary.")(f)
+    return f
+
+
+def _board_config(board: str, square: float, charuco: bool, marker: float | None, dictionary: str,
+                  size: str | None = None, offset: str | None = None):
+    from ..calib.pipeline import BoardConfig
+
+    cfg = BoardConfig(board=board, square=square, kind="charuco" if charuco else "chessboard",
+                      size=_parse_pair(size, "--board-size"),
+                      offset=_parse_pair(offset, "--board-offset") or (0.0, 0.0), marker=marker,
+                      dictionary=dictionary)
+    cfg.spec()      # validate now: a usage error before any work
+    return cfg
+
+
+def _progress_factory():
+    """A progress callback for the calibration jobs: one rich bar at a time (a new bar closes
+    the previous one); the returned stack closes the last."""
+    from ._common import progress_task
+
+    stack = contextlib.ExitStack()
+    current: list[contextlib.ExitStack] = []
+
+    def factory(description: str, total: int):
+        if current:
+            current.pop().close()
+        inner = contextlib.ExitStack()
+        advance = inner.enter_context(progress_task(description, total))
+        current.append(inner)
+        return advance
+
+    stack.callback(lambda: current and current.pop().close())
+    return factory, stack
+
+
+@click.group("calibrate")
+def command() -> None:
+    """Camera intrinsics and camera–LiDAR extrinsics from a checkerboard, with honest errors.
+
+    \b
+    v2imap calibrate intrinsics IMAGES... --board 9x6 --square 0.025 -o intr/
+    v2imap calibrate extrinsic --pairs DIR --camera intr/camera_info.yaml --board 9x7 --square 0.15 -o ext/
+    v2imap calibrate convert ext/autoware.yaml --to kitti -o calib.txt --camera intr/camera_info.yaml
+    """
+
+
+@command.command("intrinsics")
+@click.argument("images", nargs=-1, type=click.Path())
+@click.option("--bag", type=click.Path(), default=None, help="Read images from this bag instead.")
+@click.option("--topic", default=None, help="Image topic in --bag (Image or CompressedImage).")
+@_board_options
+@click.option("--model", type=click.Choice(["plumb_bob", "rational_polynomial", "fisheye"]),
+              default="plumb_bob", show_default=True, help="Lens distortion model.")
+@click.option("--every", type=int, default=1, show_default=True, help="Use every N-th image.")
+@click.option("--max-images", type=int, default=None, help="Use at most this many images.")
+@click.option("--max-edge-width", type=float, default=8.0, show_default=True,
+              help="Views whose board edges are wider than this (px, blur) are skipped.")
+@click.option("--no-overlays", is_flag=True, help="Skip the overlay PNGs.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Output folder.")
+@force_option
+def intrinsics_cmd(images, bag, topic, board, square, charuco, marker, dictionary, model, every,
+                   max_images, max_edge_width, no_overlays, output, force) -> None:
+    """Calibrate a camera from chessboard (or ChArUco) images: IMAGES... or --bag BAG --topic T.
+
+    Writes camera_info.yaml (ROS), opencv.yaml, colmap_cameras.txt, report.json (RMS, per-view
+    error, σ, coverage grid), overlays/*.png, coverage.png, config.yaml, summary.json.
+    """
+    from ..calib.pipeline import IntrinsicsJob, run_intrinsics_job
+    from ..errors import UsageError
+    from ._common import print_table
+
+    if bool(images) == bool(bag):
+        raise UsageError("give image files or --bag BAG --topic T (not both)")
+    if every < 1:
+        raise UsageError("--every must be ≥ 1")
+    job = IntrinsicsJob(output=output, board=_board_config(board, square, charuco, marker, dictionary),
+                        images=tuple(images), bag=bag, topic=topic, every=every,
+                        max_images=max_images, model=model, max_edge_width_px=max_edge_width,
+                        overlays=not no_overlays, force=force)
+    factory, stack = _progress_factory()
+    with stack:
+        summary = run_intrinsics_job(job, progress=factory)
+    res = summary["_result"]
+    rows = [[n, "used" if u else "rejected", float(e)] for n, u, e in
+            zip(res.view_names, res.used, res.per_view_rms)]
+    print_table("views", ["view", "status", "RMS px"], rows)
+    for v in summary["views_skipped"]:
+        click.echo(f"skipped {v}")
+    s = res.std
+    click.echo(f"RMS {res.rms:.4f} px over {int(res.used.sum())} views; fx {res.camera.fx:.2f} ± "
+               f"{s['fx']:.2f}, fy {res.camera.fy:.2f} ± {s['fy']:.2f}, cx {res.camera.cx:.2f} ± "
+               f"{s['cx']:.2f}, cy {res.camera.cy:.2f} ± {s['cy']:.2f} -> {output}")
+
+
+@command.command("extrinsic")
+@click.option("--pairs", type=click.Path(), default=None,
+              help="Folder with images/NNN.png and clouds/NNN.pcd of matching names.")
+@click.option("--bag", type=click.Path(), default=None, help="Read image + scan pairs from a bag.")
+@click.option("--image-topic", default=None, help="Image topic in --bag.")
+@click.option("--points-topic", default=None, help="PointCloud2 (or VelodyneScan) topic in --bag.")
+@click.option("--camera", required=True, type=click.Path(),
+              help="Camera intrinsics: ROS camera_info, OpenCV, Autoware, OpenCalib, KITTI or COLMAP.")
+@_board_options
+@click.option("--board-size", default=None, metavar="WxH",
+              help="Backing plate size in metres along the board's x (columns) and y (rows); "
+                   "default: the pattern plus one square of margin on every side.")
+@click.option("--board-offset", default=None, metavar="XxY",
+              help="Pattern centre minus plate centre in metres (board x, y).")
+@click.option("--max-dt-ms", type=float, default=50.0, show_default=True,
+              help="--bag: largest image-to-scan header-stamp gap for a pair.")
+@click.option("--static-px", type=float, default=2.0, show_default=True,
+              help="--bag: views whose board moves more than this between neighbouring images "
+                   "are skipped (0: no check).")
+@click.option("--min-rings", type=int, default=6, show_default=True,
+              help="LiDAR rings the board must be cut by.")
+@click.option("--max-range", type=float, default=30.0, show_default=True,
+              help="Ignore LiDAR points farther than this (m).")
+@click.option("--bootstrap", type=int, default=30, show_default=True,
+              help="Bootstrap resamples over views for σ (0: Jacobian σ only).")
+@click.option("--intrinsic-rms", type=float, default=None,
+              help="Intrinsic RMS px for Autoware's ReprojectionError (default: from the camera file).")
+@click.option("--seed", type=int, default=0, show_default=True, help="RANSAC / bootstrap seed.")
+@click.option("--no-overlays", is_flag=True, help="Skip the overlay PNGs.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Output folder.")
+@force_option
+def extrinsic_cmd(pairs, bag, image_topic, points_topic, camera, board, square, charuco, marker,
+                  dictionary, board_size, board_offset, max_dt_ms, static_px, min_rings, max_range,
+                  bootstrap, intrinsic_rms, seed, no_overlays, output, force) -> None:
+    """Solve T_camera_lidar from board views: --pairs DIR or --bag BAG --image-topic T
+    --points-topic T. The board is found automatically in both the image and the scan.
+
+    Writes autoware.yaml (CameraExtrinsicMat = T_lidar_camera), camera_info.yaml, opencalib.json,
+    kitti_calib.txt, T_camera_lidar.yaml (both directions), report.json, overlays/*.png,
+    config.yaml, summary.json.
+    """
+    import numpy as np
+
+    from ..calib.pipeline import ExtrinsicJob, run_extrinsic_job
+    from ..errors import UsageError
+    from ..geometry import invert_T
+    from ._common import print_table
+
+    if bool(pairs) == bool(bag):
+        raise UsageError("give exactly one of --pairs DIR or --bag BAG")
+    job = ExtrinsicJob(output=output, camera=camera,
+                       board=_board_config(board, square, charuco, marker, dictionary, board_size,
+                                           board_offset),
+                       pairs=pairs, bag=bag, image_topic=image_topic, points_topic=points_topic,
+                       max_dt_ms=max_dt_ms, static_px=static_px, min_rings=min_rings,
+                       bootstrap=bootstrap, max_range=max_range, intrinsic_rms=intrinsic_rms,
+                       overlays=not no_overlays, force=force, seed=seed)
+    factory, stack = _progress_factory()
+    with stack:
+        summary = run_extrinsic_job(job, progress=factory)
+    res = summary["_result"]
+    cols = ["view", "status", "rings", "points", "plane RMS mm", "size err mm", "edge px",
+            "held-out px", "Δt ms", "reason"]
+    rows = []
+    for r in res.views:
+        rows.append([r["view"], r["status"], r.get("rings", ""), r.get("points", ""),
+                     r.get("plane_rms_mm", ""), r.get("board_size_error_mm", ""),
+                     r.get("edge_reprojection_px", ""), r.get("held_out_edge_px", ""),
+                     r.get("dt_ms", ""), r.get("reason", "")])
+    print_table("views", cols, rows)
+    s = res.summary
+    T = res.T_camera_lidar
+    click.echo("T_camera_lidar =\n" + np.array2string(T, precision=5, suppress_small=True))
+    click.echo("T_lidar_camera =\n" + np.array2string(invert_T(T), precision=5, suppress_small=True))
+    rms = s["intrinsic_rms_px"]
+    click.echo(f"intrinsic RMS (Autoware's ReprojectionError): "
+               f"{'n/a' if rms is None else f'{rms:.3f} px'}; LiDAR-to-image (board edges): "
+               f"{s['lidar_reprojection_px']:.2f} px; held out: {s['held_out_reprojection_px']:.2f} px; "
+               f"point-to-plane {s['point_to_plane_rms_mm']:.1f} mm")
+    st, sr = s["sigma_t_m"], s["sigma_r_deg"]
+    click.echo(f"σ t = ({st[0] * 100:.2f}, {st[1] * 100:.2f}, {st[2] * 100:.2f}) cm, σ r = "
+               f"({sr[0]:.3f}, {sr[1]:.3f}, {sr[2]:.3f})° -> {output}")
+    for w in res.warnings:
+        click.echo(f"warning: {w}", err=True)
+
+
+@command.command("convert")
+@click.argument("input_file", type=click.Path())
+@click.option("--to", "to", required=True,
+              type=click.Choice(["ros", "opencv", "autoware", "opencalib", "kitti", "plain", "colmap"]),
+              help="Target convention.")
+@click.option("--from", "source_format", default=None,
+              type=click.Choice(["ros", "opencv", "autoware", "opencalib", "kitti", "plain", "colmap"]),
+              help="Source convention (default: recognised from the content).")
+@click.option("--camera", type=click.Path(), default=None,
+              help="Camera file, for targets that need intrinsics the input lacks.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
+@force_option
+def convert_cmd(input_file, to, source_format, camera, output, force) -> None:
+    """Convert a calibration file between conventions; the extrinsic direction is handled
+    (Autoware stores T_lidar_camera, OpenCalib/KITTI/plain T_camera_lidar)."""
+    from ..calib.pipeline import ConvertJob, run_convert_job
+
+    summary = run_convert_job(ConvertJob(input=input_file, output=output, to=to,
+                                         source_format=source_format, camera=camera, force=force))
+    click.echo(f"{summary['from']} -> {summary['to']}: wrote {summary['wrote']} to {output}")

@@ -1,0 +1,60 @@
+"""``v2imap detect INPUT --detector background|onnx|results -o OUT``: 3D boxes per frame."""
+
+from __future__ import annotations
+
+import click
+
+from ._common import force_option, output_option
+
+__all__ = ["command"]
+
+
+@click.command("detect")
+@click.argument("input_path", metavar="INPUT", type=click.Path())
+@click.option("--detector", type=click.Choice(["background", "onnx", "results"]), default="background",
+              show_default=True, help="background: map subtraction + clustering (no weights); onnx: a "
+                                      "PointPillars-style ONNX model; results: read KITTI / DAIR-V2X "
+                                      "result files computed elsewhere.")
+@click.option("--map", "map_dir", type=click.Path(), default=None,
+              help="background: the build-map folder (without it: no-map baseline, level sensor).")
+@click.option("--poses", type=click.Path(), default=None,
+              help="background: TUM/KITTI poses of the sensor in the map (default: the map's "
+                   "poses.tum, i.e. the roadside sensor that built it; a vehicle: localize's "
+                   "trajectory.tum).")
+@click.option("--model", type=click.Path(), default=None, help="onnx: the model (.onnx only; "
+                                                              "pickled checkpoints are refused).")
+@click.option("--model-config", type=click.Path(), default=None, help="onnx: the sidecar YAML.")
+@click.option("--topic", default=None, help="Point-cloud topic of a bag or extract folder.")
+@click.option("--calib", type=click.Path(), default=None,
+              help="results: KITTI calib folder to bring camera-frame labels into the LiDAR frame.")
+@click.option("--frame", "box_frame", type=click.Choice(["sensor", "map", "level"]), default="sensor",
+              show_default=True, help="background: frame of the boxes written.")
+@click.option("--no-deskew", is_flag=True, help="background: no per-point motion correction.")
+@click.option("--ground-only", is_flag=True,
+              help="background: use the map for the ground only, subtract nothing (a vehicle in a "
+                   "roadside-built map sees faces the map never saw).")
+@click.option("--max-frames", type=int, default=None, help="Stop after N scans.")
+@output_option(help="Output detection folder (labels/, frames.csv, summary.json).")
+@force_option
+def command(input_path: str, detector: str, map_dir: str | None, poses: str | None,
+            model: str | None, model_config: str | None, topic: str | None, calib: str | None,
+            box_frame: str, no_deskew: bool, ground_only: bool, max_frames: int | None,
+            output: str, force: bool) -> None:
+    """Detect cars, vans, trucks, pedestrians and cyclists in every scan of INPUT (a bag, an
+    extract folder, or scan files) and write KITTI label files per frame."""
+    from ..detect.run import DetectConfig, run_detect
+    from ._common import print_table, progress
+
+    config = DetectConfig(input=input_path, output=output, detector=detector, map_dir=map_dir,
+                          poses=poses, model=model, model_config=model_config, topic=topic,
+                          calib=calib, box_frame=box_frame, deskew=not no_deskew,
+                          max_frames=max_frames, force=force,
+                          options={"subtract_map": False} if ground_only else {})
+    outcome = run_detect(config, progress=progress)
+    s = outcome.summary
+    rows = [[k, v] for k, v in sorted(s["boxes_per_class"].items())]
+    rows.append(["frames", s["frames"]])
+    if "ms_per_frame_mean" in s:
+        rows.append(["ms per frame", s["ms_per_frame_mean"]])
+    print_table(f"detections ({detector})", ["class", "boxes"], rows)
+    click.echo(f"output: {outcome.output}")

@@ -1,0 +1,58 @@
+"""``v2imap fuse --vehicle DIR --roadside DIR --vehicle-poses TUM --roadside-pose … -o OUT``."""
+
+from __future__ import annotations
+
+import click
+
+from ._common import force_option, output_option
+
+__all__ = ["command"]
+
+
+@click.command("fuse")
+@click.option("--vehicle", required=True, type=click.Path(), help="The vehicle's detection folder.")
+@click.option("--roadside", required=True, type=click.Path(), help="The roadside detection folder.")
+@click.option("--vehicle-poses", required=True, type=click.Path(),
+              help="T_map_vehicle per stamp (localize's trajectory.tum).")
+@click.option("--roadside-pose", default=None,
+              help='T_map_roadside: "x y z roll pitch yaw" (m, deg), a pose file, or the map '
+                   "folder (its poses.tum). Not needed when the roadside boxes are in the map frame.")
+@click.option("--match", type=click.Choice(["iou", "distance"]), default="iou", show_default=True,
+              help="Association: Hungarian on BEV IoU or on centre distance.")
+@click.option("--min-iou", type=float, default=0.1, show_default=True)
+@click.option("--max-distance", type=float, default=3.0, show_default=True, help="metres, --match distance.")
+@click.option("--geometry", type=click.Choice(["max", "weighted", "vehicle"]), default="max",
+              show_default=True, help="Box of a matched pair: the higher-scored one, the "
+                                      "score-weighted mean, or the vehicle's.")
+@click.option("--roadside-only-scale", type=float, default=0.8, show_default=True,
+              help="Score factor of roadside boxes the vehicle did not see itself.")
+@click.option("--pairing", type=click.Choice(["latest", "nearest"]), default="latest", show_default=True,
+              help="Roadside frame per vehicle frame: latest received, or nearest in time.")
+@click.option("--max-gap-ms", type=float, default=300.0, show_default=True,
+              help="Largest vehicle-roadside stamp difference used.")
+@click.option("--no-compensation", is_flag=True, help="No constant-velocity latency compensation.")
+@click.option("--nearest-pose", is_flag=True, help="Nearest vehicle pose instead of interpolated.")
+@output_option(help="Output folder (fused labels/, received/, fusion.csv, summary.json).")
+@force_option
+def command(vehicle: str, roadside: str, vehicle_poses: str, roadside_pose: str | None, match: str,
+            min_iou: float, max_distance: float, geometry: str, roadside_only_scale: float,
+            pairing: str, max_gap_ms: float, no_compensation: bool, nearest_pose: bool,
+            output: str, force: bool) -> None:
+    """Bring roadside boxes into the vehicle frame at each vehicle stamp and fuse them with
+    the vehicle's own (late fusion); report the bytes the roadside sent."""
+    from ..detect.run import FuseConfig, run_fuse
+    from ._common import print_table
+
+    config = FuseConfig(vehicle=vehicle, roadside=roadside, vehicle_poses=vehicle_poses,
+                        roadside_pose=roadside_pose, output=output, match=match, min_iou=min_iou,
+                        max_distance=max_distance, geometry=geometry,
+                        roadside_only_scale=roadside_only_scale, pairing=pairing,
+                        max_stamp_gap_ms=max_gap_ms, interpolate_pose=not nearest_pose,
+                        latency_compensation=not no_compensation, force=force)
+    outcome = run_fuse(config)
+    s = outcome.summary
+    rows = [[k, s[k]] for k in ("vehicle_frames", "frames_with_roadside", "boxes_vehicle",
+                                "boxes_received", "matched_pairs", "boxes_fused",
+                                "bytes_per_frame_mean", "latency_ms_mean")]
+    print_table("late fusion", ["figure", "value"], rows)
+    click.echo(f"output: {outcome.output}")
