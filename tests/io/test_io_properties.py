@@ -3,6 +3,9 @@ decode or raise v2imap's own error — never crash, hang or allocate without bou
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -86,15 +89,27 @@ def test_random_pcd_headers(tmp_path_factory, header, body):
     assert len(arr) == hdr.points
 
 
+_ORIGINALS: dict[str, Path] = {}
+
+
 def _bag_bytes(tmp_path_factory, fmt):
-    folder = tmp_path_factory.mktemp(f"bag_{fmt}")
-    path = folder / ("b.bag" if fmt == "ros1" else "b")
-    with open_bag_writer(path, fmt) as bag:
-        for k in range(4):
-            bag.write_scan("/p", Scan(np.ones((50, 3)) * k, 10 + k, "l",
-                                      {"intensity": np.ones(50, np.float32)}))
-    store = path if fmt == "ros1" else next(p for p in path.iterdir() if p.suffix != ".yaml")
-    return path, store, store.read_bytes()
+    """A fresh copy of a small bag of each format (written once per session)."""
+    if fmt not in _ORIGINALS:
+        folder = tmp_path_factory.mktemp(f"orig_{fmt}")
+        path = folder / ("b.bag" if fmt == "ros1" else "b")
+        with open_bag_writer(path, fmt) as bag:
+            for k in range(4):
+                bag.write_scan("/p", Scan(np.ones((50, 3)) * k, 10 + k, "l",
+                                          {"intensity": np.ones(50, np.float32)}))
+        _ORIGINALS[fmt] = path
+    src = _ORIGINALS[fmt]
+    dst = tmp_path_factory.mktemp(f"bag_{fmt}") / src.name
+    if src.is_dir():
+        shutil.copytree(src, dst)
+    else:
+        shutil.copy(src, dst)
+    store = dst if fmt == "ros1" else next(p for p in dst.iterdir() if p.suffix != ".yaml")
+    return dst, store, store.read_bytes()
 
 
 @settings(max_examples=25, deadline=None,

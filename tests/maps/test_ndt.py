@@ -128,6 +128,7 @@ def test_kernels_match_numpy_twin(small, search):
     rm = REF.score_metrics_ref(src, R, t, lvl, off, radius, d1, d2)
     assert km[2] == rm[2]
     assert np.allclose([km[0], km[1], km[3], km[4]], [rm[0], rm[1], rm[3], rm[4]], rtol=1e-10)
+    assert km[5] == rm[5] and 0 < km[5] <= km[2]
     assert km[0] == pytest.approx(s, rel=1e-12)
 
 

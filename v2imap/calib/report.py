@@ -151,6 +151,12 @@ def draw_lidar_overlay(image: np.ndarray, camera: CameraModel, T_camera_lidar: n
     pc = np.asarray(points_lidar, float) @ T_camera_lidar[:3, :3].T + T_camera_lidar[:3, 3]
     front = pc[:, 2] > 0.2
     pc = pc[front]
+    # points outside the field of view can fold back into the image through the distortion
+    # polynomial: keep only rays inside the undistorted image border (plus a small margin)
+    lim = _normalized_bounds(camera)
+    xn, yn = pc[:, 0] / pc[:, 2], pc[:, 1] / pc[:, 2]
+    inside = (xn > lim[0]) & (xn < lim[1]) & (yn > lim[2]) & (yn < lim[3])
+    pc = pc[inside]
     uv, _ = camera.project(pc)
     ok = np.all(np.isfinite(uv), axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) \
         & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
@@ -178,6 +184,21 @@ def draw_lidar_overlay(image: np.ndarray, camera: CameraModel, T_camera_lidar: n
         cv2.putText(out, text, (10, 30 * scale), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale,
                     (255, 255, 255), 2 * scale, cv2.LINE_AA)
     return out
+
+
+def _normalized_bounds(camera: CameraModel, margin: float = 0.05) -> tuple[float, float, float, float]:
+    """Bounding box of the image border in undistorted normalized coordinates."""
+    from .intrinsics import undistort_normalized
+
+    w, h = camera.width, camera.height
+    t = np.linspace(0, 1, 50)
+    border = np.concatenate([np.stack([t * w, np.zeros_like(t)], 1), np.stack([t * w, np.full_like(t, h)], 1),
+                             np.stack([np.zeros_like(t), t * h], 1), np.stack([np.full_like(t, w), t * h], 1)])
+    n = undistort_normalized(camera, border)
+    x0, x1 = n[:, 0].min(), n[:, 0].max()
+    y0, y1 = n[:, 1].min(), n[:, 1].max()
+    dx, dy = (x1 - x0) * margin, (y1 - y0) * margin
+    return float(x0 - dx), float(x1 + dx), float(y0 - dy), float(y1 + dy)
 
 
 def draw_coverage(coverage: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:

@@ -28,6 +28,7 @@ import csv
 import io
 import json
 import os
+from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 import numpy as np
@@ -99,9 +100,10 @@ def _stamps_for(folder: Path, names: list[str], period_ns: int) -> list[int]:
     if info.is_file():
         try:
             items = json.loads(info.read_text())
+            # microseconds, as text or number: exact integer nanoseconds, never via a float
             table = {Path(str(it.get("pointcloud_path", it.get("label_lidar_std_path", "")))).stem:
-                     int(round(float(it["pointcloud_timestamp"]) * 1000)) for it in items}
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+                     int(Decimal(str(it["pointcloud_timestamp"])) * 1000) for it in items}
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError, InvalidOperation) as exc:
             raise FormatError(f"{info}: not a DAIR-V2X data_info.json ({exc})") from None
         if all(n in table for n in names):
             return [table[n] for n in names]

@@ -143,9 +143,11 @@ def run_detect(config: DetectConfig, *, progress: Callable | None = None) -> Det
         raise UsageError(f"--detector must be background, onnx or results, not {config.detector!r}")
     inputs = [config.input] + [x for x in (config.map_dir, config.poses, config.model,
                                            config.model_config, config.calib) if x]
-    out = prepare_output_dir(config.output, force=config.force, inputs=inputs)
     t0 = time.perf_counter()
     meta: dict = {"detector": config.detector}
+    # the detector (model checks, map) before the output folder: a bad model loses nothing
+    detector = _make_detector(config) if config.detector != "results" else None
+    out = prepare_output_dir(config.output, force=config.force, inputs=inputs)
     frames: list[Detections] = []
     names: list[str] | None = None
     stats: dict = {}
@@ -156,7 +158,7 @@ def run_detect(config: DetectConfig, *, progress: Callable | None = None) -> Det
         meta["box_frame"] = res.meta.get("box_frame", "sensor")
     else:
         scans, total = iter_input_scans(config.input, config.topic)
-        detect_one, extra_meta = _make_detector(config)
+        detect_one, extra_meta = detector
         meta.update(extra_meta)
         it = scans if progress is None else progress(scans, total=total, description="detect")
         times = []
@@ -195,6 +197,9 @@ def _make_detector(config: DetectConfig):
 
         if not config.model or not config.model_config:
             raise UsageError("--detector onnx needs --model M.onnx and --model-config M.yaml")
+        from .onnx_detector import check_model_file
+
+        check_model_file(config.model)  # refuse pickles before reading anything else
         det = OnnxDetector(config.model, load_model_config(config.model_config), threads=config.threads)
 
         def run_onnx(scan: Scan) -> Detections:

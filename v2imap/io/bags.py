@@ -96,6 +96,16 @@ def make_typestore(ros1: bool, extra: dict[str, str] | None = None) -> Any:
     return store
 
 
+_READ_STORES: dict[bool, Any] = {}
+
+
+def _read_typestore(ros1: bool) -> Any:
+    """The default store for reading (built once; readers never register into it)."""
+    if ros1 not in _READ_STORES:
+        _READ_STORES[ros1] = make_typestore(ros1)
+    return _READ_STORES[ros1]
+
+
 # ============================================================================================
 # writer
 # ============================================================================================
@@ -412,7 +422,7 @@ class Bag:
             from ._bag_salvage import SalvageReader
 
             try:
-                self._salvage = SalvageReader(files, make_typestore(self.is_ros1))
+                self._salvage = SalvageReader(files, _read_typestore(self.is_ros1))
             except Exception as exc2:
                 detail = _describe(exc2)
                 raise BagReadError(f"{self.path}: the bag is truncated or corrupt "
@@ -431,7 +441,7 @@ class Bag:
             self._stack.callback(shutil.rmtree, tmp, True)
             _write_metadata_for(paths[0], tmp)
             paths = [tmp]
-        reader = AnyReader(paths, default_typestore=make_typestore(self.is_ros1))
+        reader = AnyReader(paths, default_typestore=_read_typestore(self.is_ros1))
         reader.open()
         self._stack.callback(reader.close)
         self._reader = reader

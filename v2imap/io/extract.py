@@ -197,7 +197,16 @@ def extract_bag(bag_path: str | os.PathLike, out: str | os.PathLike, config: Ext
     from .pointcloud2 import pointcloud2_points_for_pcd, stamp_to_ns
 
     t0 = time.perf_counter()
-    with open_bag(bag_path) as bag:
+    try:
+        bag_cm = open_bag(bag_path)
+    except BagReadError as exc:
+        # a bag signature but not one readable message: still say so the way a fault
+        # mid-way is said, with an (empty) index where the frames would be
+        out = prepare_output_dir(out, force=force, inputs=[bag_path])
+        write_index(out / INDEX_NAME, [])
+        result = ExtractResult(out, fault=exc.detail, seconds=time.perf_counter() - t0)
+        return result
+    with bag_cm as bag:
         topics = _select_topics(bag, config.topics)
         out = prepare_output_dir(out, force=force, inputs=[bag_path])
         result = ExtractResult(out)

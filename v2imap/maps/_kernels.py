@@ -30,6 +30,8 @@ _LIMIT = 1 << 21
 CHUNK = 256
 # exp(-50) ~ 2e-22: a neighbour this far out contributes nothing a float64 sum can see.
 _MAX_EXPONENT = 50.0
+# a point "fits" its best voxel when exp(-d2/2 q^T C q) exceeds this (the fit ratio)
+FIT_LIKELIHOOD = 0.1
 
 # Neighbour offsets per search mode (first row is always the point's own voxel).
 _OFF1 = np.zeros((1, 3), dtype=np.int64)
@@ -284,18 +286,20 @@ def score_metrics(src, R, t, res, radius, origin, table_keys, table_vals, means,
                   offsets, d1, d2):
     """Score and health figures at pose (R, t), no derivatives.
 
-    Returns (score, nvtl_sum, points_with_neighbours, sq_dist_sum, rms_lever2_sum):
+    Returns (score, nvtl_sum, points_with_neighbours, sq_dist_sum, lever2_sum, n_fit):
     nvtl_sum = Σ over points with a neighbour of the best single-voxel score; sq_dist_sum =
     Σ over those points of the squared distance to the nearest neighbour-voxel mean;
-    rms_lever2_sum = Σ over those points of |R x|² (for scaling rotations)."""
+    lever2_sum = Σ over those points of |R x|²; n_fit = how many of those points have a
+    best single-voxel likelihood exp(-d2/2 q^T C q) above ``FIT_LIKELIHOOD``."""
     n = src.shape[0]
     nchunks = (n + CHUNK - 1) // CHUNK
-    part = np.zeros((nchunks, 5))
+    part = np.zeros((nchunks, 6))
+    fit_score = -d1 * FIT_LIKELIHOOD
     inv_res = 1.0 / res
     radius2 = radius * radius
     o0, o1, o2 = origin[0], origin[1], origin[2]
     for c in prange(nchunks):
-        acc0 = acc1 = acc2 = acc3 = acc4 = 0.0
+        acc0 = acc1 = acc2 = acc3 = acc4 = acc5 = 0.0
         for i in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
             x0, x1, x2 = src[i, 0], src[i, 1], src[i, 2]
             z0 = R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2
@@ -339,14 +343,17 @@ def score_metrics(src, R, t, res, radius, origin, table_keys, table_vals, means,
                 acc2 += 1.0
                 acc3 += dmin
                 acc4 += z0 * z0 + z1 * z1 + z2 * z2
+                if best > fit_score:
+                    acc5 += 1.0
         row = part[c]
         row[0] = acc0
         row[1] = acc1
         row[2] = acc2
         row[3] = acc3
         row[4] = acc4
-    tot = np.zeros(5)
+        row[5] = acc5
+    tot = np.zeros(6)
     for c in range(nchunks):
-        for j in range(5):
+        for j in range(6):
             tot[j] += part[c, j]
-    return tot[0], tot[1], int(tot[2]), tot[3], tot[4]
+    return tot[0], tot[1], int(tot[2]), tot[3], tot[4], int(tot[5])

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels import _BIAS, _MAX_EXPONENT
+from ._kernels import _BIAS, _MAX_EXPONENT, FIT_LIKELIHOOD
 
 __all__ = ["score_derivatives_ref", "score_metrics_ref"]
 
@@ -76,7 +76,7 @@ def score_derivatives_ref(src, R, t, level, offsets, radius, d1, d2):
 
 
 def score_metrics_ref(src, R, t, level, offsets, radius, d1, d2):
-    """(score, nvtl_sum, points_with_neighbours, sq_dist_sum, lever2_sum) as the kernel."""
+    """(score, nvtl_sum, points_with_neighbours, sq_dist_sum, lever2_sum, n_fit) as the kernel."""
     z, q, C, ok = _neighbours(src, R, t, level, offsets, radius)
     b = np.einsum("nkij,nkj->nki", C, q)
     ex = 0.5 * d2 * np.einsum("nki,nki->nk", q, b)
@@ -85,4 +85,5 @@ def score_metrics_ref(src, R, t, level, offsets, radius, d1, d2):
     has = ok.any(axis=1)
     qq = np.where(ok, np.einsum("nki,nki->nk", q, q), np.inf)
     return (float(sc.sum()), float(sc.max(axis=1)[has].sum()), int(has.sum()),
-            float(qq.min(axis=1)[has].sum()), float(np.einsum("ni,ni->n", z, z)[has].sum()))
+            float(qq.min(axis=1)[has].sum()), float(np.einsum("ni,ni->n", z, z)[has].sum()),
+            int(np.count_nonzero(sc.max(axis=1)[has] > -d1 * FIT_LIKELIHOOD)))

@@ -132,6 +132,7 @@ class BuildMapOptions:
     deskew_planar: bool = True
     # health gates
     min_nvtl_ratio: float = 0.2
+    min_fit_ratio: float = 0.3
     max_jump_m: float = 1.0
     max_jump_deg: float = 5.0
     max_speed_mps: float = 30.0
@@ -164,9 +165,13 @@ class BuildMapOptions:
         from .ndt import NdtOptions
 
         ctf = self.static_coarse_to_fine if static else self.coarse_to_fine
-        return NdtOptions(resolution=self.resolution, coarse_to_fine=tuple(ctf),
-                          neighbor_search=self.neighbor_search,
-                          max_iterations=self.max_iterations, num_threads=self.num_threads)
+        kw = dict(resolution=self.resolution, coarse_to_fine=tuple(ctf),
+                  neighbor_search=self.neighbor_search, max_iterations=self.max_iterations,
+                  num_threads=self.num_threads,
+                  # the builder applies its own plausibility gates (see _register)
+                  min_nvtl_ratio=0.0, min_fit_ratio=0.0, min_overlap=0.05)
+        known = set(NdtOptions.__dataclass_fields__)
+        return NdtOptions(**{k: v for k, v in kw.items() if k in known})
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -502,13 +507,12 @@ class MapBuilder:
         """NDT results worth judging: ended at a stationary point (step criterion, or a line
         search that could not improve any more — a sub-millimetre step on a non-smooth score)
         with enough overlap."""
-        if res.hit_max_iterations:
+        if res.hit_max_iterations or res.inlier_ratio < 0.1:
             return False
-        if res.converged:
-            return True
-        return res.reason.startswith("stalled") and res.inlier_ratio >= 0.1
+        return bool(res.converged or res.step_converged or res.reason.startswith("stalled"))
 
-    def _align(self, pts: np.ndarray, T_init: np.ndarray, seg: _Segment, *, coarse: bool):
+    def _align(self, pts: np.ndarray, T_init: np.ndarray, seg: _Segment, *, coarse: bool,
+               ground_first: bool = True):
         """NDT of one frame. Static sensor: one level. Moving sensor: first without the
         ground (a sparse LiDAR's ground rings travel with the sensor and pull the estimate
         towards "no motion"), then all points from there for height, roll and pitch."""
@@ -519,8 +523,8 @@ class MapBuilder:
                              options=self._ndt_options_static)
         T = T_init
         its = 0
-        ground = ground_mask(pts)
-        if (~ground).sum() >= 100:
+        ground = ground_mask(pts) if ground_first else None
+        if ground is not None and (~ground).sum() >= 100:
             r1 = ndt_align(self._source(pts[~ground]), self.ndt_map, init_T_target_source=T,
                            options=self._ndt_options if coarse else self._ndt_options_static)
             its += r1.iterations
@@ -617,7 +621,8 @@ class MapBuilder:
                     pts = deskew_points(scan.points_xyz, offsets,
                                         _deskew_twist(twist, opts.deskew_planar))
                     its = res.iterations
-                    res2 = self._align(pts, res.T_target_source, seg, coarse=False)
+                    res2 = self._align(pts, res.T_target_source, seg, coarse=False,
+                                       ground_first=pending is not None)
                     res2.iterations += its
                     if not self._usable(res2):
                         break
@@ -645,6 +650,10 @@ class MapBuilder:
         if res.nvtl_ratio < opts.min_nvtl_ratio:
             return self._skip(row, f"NVTL {res.nvtl:.3f} is {res.nvtl_ratio:.2f} of its maximum, "
                                    f"below min_nvtl_ratio {opts.min_nvtl_ratio}")
+        fit_ratio = getattr(res, "fit_ratio", 1.0)
+        if fit_ratio < opts.min_fit_ratio:
+            return self._skip(row, f"only {100 * fit_ratio:.0f}% of the matched points fit their "
+                                   f"NDT cell (min_fit_ratio {100 * opts.min_fit_ratio:.0f}%)")
         static = seg.mode == "static"
         max_m = opts.static_max_jump_m if static else opts.max_jump_m
         max_deg = opts.static_max_jump_deg if static else opts.max_jump_deg
@@ -655,7 +664,7 @@ class MapBuilder:
         if jump_m > max_m or jump_deg > max_deg:
             return self._skip(row, f"jump of {jump_m:.2f} m / {jump_deg:.2f} deg from the "
                                    f"prediction exceeds {max_m:g} m / {max_deg:g} deg")
-        if res.reason and not res.converged:
+        if res.reason and not res.converged and res.reason.startswith("stalled"):
             row["reason"] = "accepted after a stalled line search (sub-mm final step)"
         if pending is not None:
             self._flush_pending(twist)

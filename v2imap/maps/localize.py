@@ -703,11 +703,13 @@ class Localizer:
             floor = max(floor, self.o.nvtl_ratio * float(np.median(self.nvtl_hist[-10:])))
         return floor
 
-    def _gates(self, res, T_pred: np.ndarray | None, stamp_ns: int, *, check_jump: bool) -> list[str]:
+    def _gates(self, res, T_pred: np.ndarray | None, stamp_ns: int, *, check_jump: bool,
+               relative: bool = True) -> list[str]:
         reasons = []
         nvtl = float(res.nvtl)
-        if not np.isfinite(nvtl) or nvtl < self._nvtl_floor():
-            reasons.append(f"nvtl {nvtl:.3f} < {self._nvtl_floor():.3f}")
+        floor = self._nvtl_floor() if relative else self.o.min_nvtl
+        if not np.isfinite(nvtl) or nvtl < floor:
+            reasons.append(f"nvtl {nvtl:.3f} < {floor:.3f}")
         tp = float(res.transform_probability)
         if not np.isfinite(tp) or tp < self.o.min_transform_probability:
             reasons.append(f"transform probability {tp:.3f} < {self.o.min_transform_probability}")
@@ -844,9 +846,13 @@ class Localizer:
         return out
 
     def _pick(self, hyps: list[Hypothesis], stamp_ns: int, *, global_: bool) -> tuple[Hypothesis | None, str]:
-        """The first hypothesis that passes the gates (no jump check) and is not ambiguous."""
+        """The first hypothesis that passes the gates (no jump check) and is not ambiguous.
+
+        The NVTL floor here is the absolute one: the search has compared the alternatives
+        (ranking and ambiguity), and a scene that became poorer (occlusion, the edge of the
+        map) must not keep the localizer lost forever."""
         for i, h in enumerate(hyps):
-            reasons = self._gates(h.result, None, stamp_ns, check_jump=False)
+            reasons = self._gates(h.result, None, stamp_ns, check_jump=False, relative=False)
             if reasons:
                 continue
             # A distinct runner-up with a nearly equal score means we cannot tell them apart.
@@ -861,7 +867,7 @@ class Localizer:
             return h, ""
         if not hyps:
             return None, "no hypothesis (too few structure points in the scan or no drivable cell)"
-        r = self._gates(hyps[0].result, None, stamp_ns, check_jump=False)
+        r = self._gates(hyps[0].result, None, stamp_ns, check_jump=False, relative=False)
         return None, "best hypothesis fails: " + "; ".join(r)
 
     # -- main entry -----------------------------------------------------------------

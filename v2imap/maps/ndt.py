@@ -37,13 +37,20 @@ Convergence and health, one documented test each:
   ``transformation_epsilon`` (m) and ``rotation_epsilon`` (rad). Hitting ``max_iterations`` is
   never convergence (``hit_max_iterations``).
 * ``converged`` = ``step_converged`` and the final pose is plausible: at least ``min_overlap``
-  of the source points have a map voxel near them and NVTL/(-d1) ≥ ``min_nvtl_ratio``.
-  Otherwise ``reason`` says why, in one line.
+  (10%) of the source points have a map voxel near them, NVTL/(-d1) ≥ ``min_nvtl_ratio``
+  (0.25) and ``fit_ratio`` ≥ ``min_fit_ratio`` (0.6). Otherwise ``reason`` says why, in one
+  line; so does a result more than ``max_correction`` (6 m) / ``max_correction_deg`` (60°)
+  from the initial guess (beyond the basin we measured: such a start was too far off).
+  Measured: right poses have NVTL ratio 0.37-0.61 and fit ratio 0.67-0.99 (HDL-32
+  pair 0.47 / 0.86; simulated vehicle-to-roadside scans 0.37 / 0.67; scans to the simulated
+  map 0.55+), wrong local optima from far-off starts 0.11-0.37 and 0.22-0.56; no single
+  figure separates them everywhere, both together did in every case we ran.
 * Metrics at the final pose, final resolution, all source points: ``transform_probability``
   = score / N (PCL); ``nvtl`` = mean over points with a neighbour of the best single-voxel
   score (Autoware), bounded by -d1 (2.217 at 1 m); ``fitness`` = mean squared distance of
   those points to the nearest neighbour-voxel *mean* (m²; not PCL's nearest-point fitness,
-  which needs the raw target); ``inlier_ratio`` = fraction of points with a neighbour.
+  which needs the raw target); ``inlier_ratio`` = fraction of points with a neighbour;
+  ``fit_ratio`` = fraction of those whose best voxel likelihood exp(-d2/2 q^T C q) > 0.1.
 * ``hessian``: Hessian of the score at the last Newton iterate (within the epsilons of the
   final pose; negative definite at a clean optimum, PCL's sign);
   ``covariance`` = (-hessian)^-1, the Laplace approximation treating the score as a
@@ -110,6 +117,11 @@ class NdtOptions:
     coarse_max_points: int = 4000            # source points used at coarse levels (stride subsample)
     min_overlap: float = 0.1                 # fraction of source points near a map voxel
     min_nvtl_ratio: float = 0.25             # NVTL / (-d1) below this: not a plausible pose
+    min_fit_ratio: float = 0.6               # fraction of matched points that fit their voxel
+    # a result farther than this from the initial guess left NDT's basin (measured ~4 m / 40°
+    # on the HDL-32 pair): reported as not converged; None = no limit
+    max_correction: float | None = 6.0       # m, sensor origin moved
+    max_correction_deg: float | None = 60.0  # deg, rotation changed
     degeneracy_ratio: float = 0.05           # translation information ratio below this: degenerate
     num_threads: int | None = None           # numba threads; None = numba's default
 
@@ -157,6 +169,7 @@ class RegistrationResult:
     hit_max_iterations: bool = False
     inlier_ratio: float = 0.0
     nvtl_ratio: float = 0.0
+    fit_ratio: float = 0.0
     degeneracy: float = 0.0          # translation information ratio (see module docstring)
     rotation_degeneracy: float = 0.0  # the same for rotations (lever-arm dependent, not flagged)
     iterations_per_level: dict[str, int] = field(default_factory=dict)
@@ -233,7 +246,6 @@ class NdtMap:
                 VoxelLevel(r, min_points_per_voxel=self.min_points_per_voxel,
                            eigenvalue_ratio=self.eigenvalue_ratio, origin=self.grid_origin)
             for r in self._built}
-        self.num_points = 0
 
     @classmethod
     def build(cls, points_xyz: np.ndarray, resolutions: Sequence[float] | float, *,
@@ -254,7 +266,12 @@ class NdtMap:
             return
         for level in self._levels.values():
             level.add_points(pts)
-        self.num_points += len(pts)
+
+    @property
+    def num_points(self) -> int:
+        """Points added so far (from the voxel counts, so restored sums count too)."""
+        lvl = self._levels[(self._built[0], self.min_points_per_voxel, self.eigenvalue_ratio)]
+        return int(lvl.count[: lvl.n_voxels].sum())
 
     @property
     def resolutions(self) -> tuple[float, ...]:
@@ -564,7 +581,7 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
                 failure = why
                 H = H_last
         # final figures at the final level, all source points (ev is the final level's)
-        score, nvtl_sum, nb2, sq_sum, _ = ev.metrics(T)
+        score, nvtl_sum, nb2, sq_sum, _, n_fit = ev.metrics(T)
     t_end = time.perf_counter()
 
     n = len(src)
@@ -574,6 +591,10 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
     fitness = sq_sum / nb2 if nb2 else float("inf")
     inlier = nb2 / n
     nvtl_ratio = nvtl / -d1
+    fit_ratio = n_fit / nb2 if nb2 else 0.0
+    moved_m = float(np.linalg.norm(T[:3, 3] - T0[:3, 3]))
+    cos_a = (np.trace(T0[:3, :3].T @ T[:3, :3]) - 1.0) / 2.0
+    moved_deg = math.degrees(math.acos(min(1.0, max(-1.0, cos_a))))
     Hf = -0.5 * (H + H.T)
     lam, V = np.linalg.eigh(Hf)
     top = max(float(np.max(np.abs(lam))), 1e-300)
@@ -597,6 +618,15 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
     elif nvtl_ratio < opts.min_nvtl_ratio:
         reason = (f"implausible fit: NVTL {nvtl:.3f} is {nvtl_ratio:.2f} of its maximum "
                   f"(min_nvtl_ratio {opts.min_nvtl_ratio}); probably a wrong local optimum")
+    elif ((opts.max_correction is not None and moved_m > opts.max_correction)
+          or (opts.max_correction_deg is not None and moved_deg > opts.max_correction_deg)):
+        reason = (f"moved {moved_m:.2f} m / {moved_deg:.1f} deg from the initial guess, beyond "
+                  f"the NDT basin (max_correction {opts.max_correction} m / "
+                  f"{opts.max_correction_deg} deg); the initial guess was probably too far off")
+    elif fit_ratio < opts.min_fit_ratio:
+        reason = (f"implausible fit: only {100 * fit_ratio:.0f}% of the matched points fit their "
+                  f"voxel (min_fit_ratio {100 * opts.min_fit_ratio:.0f}%); probably a wrong "
+                  f"local optimum")
     converged = step_conv and reason == ""
     return RegistrationResult(
         T_target_source=T, converged=converged, iterations=total_its, fitness=float(fitness),
@@ -604,7 +634,8 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
         degenerate=bool(degenerate), degenerate_direction=direction, reason=reason,
         timings_ms={"align_ms": (t_end - t_levels) * 1e3, "levels_ms": (t_levels - t_start) * 1e3},
         step_converged=bool(step_conv), hit_max_iterations=bool(hit_cap),
-        inlier_ratio=float(inlier), nvtl_ratio=float(nvtl_ratio), degeneracy=degeneracy,
+        inlier_ratio=float(inlier), nvtl_ratio=float(nvtl_ratio), fit_ratio=float(fit_ratio),
+        degeneracy=degeneracy,
         rotation_degeneracy=rot_degeneracy,
         iterations_per_level=per_level, resolution=float(levels[-1]),
         neighbor_search=opts.neighbor_search, num_source_points=n)
@@ -624,7 +655,7 @@ def score_pose(source_xyz: np.ndarray, target_map: NdtMap, T_target_source: np.n
     T = _check_init(T_target_source)
     r = target_map.resolutions[0] if resolution is None else float(resolution)
     ev = _Evaluator(src, target_map.level(r), neighbor_search, outlier_ratio)
-    score, nvtl_sum, nb, _, _ = ev.metrics(T)
+    score, nvtl_sum, nb, _, _, _ = ev.metrics(T)
     return float(score / len(src)), float(nvtl_sum / nb) if nb else 0.0
 
 

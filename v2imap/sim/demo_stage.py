@@ -10,7 +10,7 @@ from ..demo import DemoContext, StageResult
 
 __all__ = ["run", "DEMO_CAMERA_EVERY"]
 
-DEMO_CAMERA_EVERY = 5  # a few images per camera keep the demo inside its time budget
+DEMO_CAMERA_EVERY = 15  # two images per camera: pictures for the table, inside the time budget
 
 
 def run(ctx: DemoContext) -> StageResult:

@@ -344,7 +344,7 @@ def _previews(folder: Path, scn: Scenario, static_pts: np.ndarray,
     folder.mkdir(parents=True, exist_ok=True)
     pictures = []
     fig, ax = plt.subplots(figsize=(9, 9), dpi=100)
-    sub = static_pts[:: max(1, len(static_pts) // 150_000)]
+    sub = static_pts[:: max(1, len(static_pts) // 60_000)]
     ax.scatter(sub[:, 0], sub[:, 1], s=0.05, c=sub[:, 2], cmap="Greys", vmin=-2, vmax=12)
     mid = int(scn.stamps_ns[len(scn.stamps_ns) // 2])
     for b in scn.world_boxes(mid):
