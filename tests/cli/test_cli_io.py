@@ -177,6 +177,19 @@ def test_filter_extract_folder(bag, tmp_path):
     assert summary["files"] == 6 and summary["points_out"] == sum(int(r["points"]) for r in rows)
 
 
+def test_filter_folder_keeps_layout(tmp_path):
+    src = tmp_path / "clouds"
+    write_cloud(src / "a" / "one.pcd", _scan(1))
+    write_cloud(src / "b" / "two.ply", _scan(2))
+    write_cloud(src / "three.bin", _scan(3))
+    out = tmp_path / "fl"
+    assert run("-q", "filter", src, "-o", out, "--crop-box", "-5 -5 -5 5 5 5") == 0
+    for rel in ("a/one.pcd", "b/two.ply", "three.bin"):
+        cloud = read_cloud(out / rel)
+        assert len(cloud) > 0 and np.abs(cloud.points_xyz).max() <= 5 + 1e-5
+    assert not (out / "index.csv").exists()
+
+
 def test_filter_errors(tmp_path, capsys):
     cloud = tmp_path / "in" / "a.pcd"
     write_cloud(cloud, _scan(0))

@@ -55,18 +55,18 @@ def test_bev_cluster_kernel_matches_numpy_twin(reach):
 def test_lshape_recovers_heading_and_extent():
     rng = np.random.default_rng(1)
     yaw = np.radians(23.0)
-    l, w = 4.4, 1.8
+    length, w = 4.4, 1.8
     # two visible faces of a rectangle (an L), 2 cm noise
     s = rng.uniform(0, 1, 300)
-    face1 = np.c_[s * l - l / 2, np.full_like(s, -w / 2)]
-    face2 = np.c_[np.full_like(s, l / 2), s * w - w / 2]
+    face1 = np.c_[s * length - length / 2, np.full_like(s, -w / 2)]
+    face2 = np.c_[np.full_like(s, length / 2), s * w - w / 2]
     local = np.vstack([face1, face2]) + rng.normal(0, 0.02, (600, 2))
     R = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
     pts = local @ R.T + [10.0, 5.0]
     theta, e1, e2 = fit_lshape(pts)
     assert abs(np.degrees(np.angle(np.exp(4j * (theta - yaw)))) / 4) < 1.5
     ext = sorted([e1[1] - e1[0], e2[1] - e2[0]])
-    np.testing.assert_allclose(ext, [w, l], atol=0.1)
+    np.testing.assert_allclose(ext, [w, length], atol=0.1)
 
 
 def test_classify_size():

@@ -123,7 +123,7 @@ def test_pillarize_kernel_matches_numpy_twin():
                            rng.uniform(-4, 2, 3000), rng.uniform(0, 1, 3000)])
     a = pillarize(pts, cfg)
     b = pillarize_numpy(pts, cfg)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=False):
         np.testing.assert_array_equal(x, y)
     voxels, num, coors = a
     assert len(voxels) == 40 and num.max() == 3
@@ -169,7 +169,7 @@ def test_detector_end_to_end(tmp_path):
     assert [b.label for b in boxes] == ["Car", "Car"]
     d = np.hypot(4.0, 1.8)
     exp = [(5.5 + 0.1 * d, 0.5, -0.8 + 0.05 * 6 * 1.6, 6), (12.5 + 0.1 * d, -4.5, -0.8 + 0.05 * 4 * 1.6, 4)]
-    for b, (x, y, z, c) in zip(boxes, exp):
+    for b, (x, y, z, c) in zip(boxes, exp, strict=False):
         np.testing.assert_allclose(b.center_xyz, [x, y, z], atol=1e-5)
         np.testing.assert_allclose(b.size_lwh, [4.4, 1.8, 1.6], atol=1e-5)
         assert abs(np.sin(b.yaw)) < 1e-6                   # direction class 1: heading 0

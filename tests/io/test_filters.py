@@ -8,8 +8,15 @@ import numpy as np
 import pytest
 
 from v2imap.errors import UsageError
-from v2imap.filters import (FilterConfig, apply_filters, crop_box, crop_range,
-                            radius_outlier_removal, statistical_outlier_removal, voxel_grid)
+from v2imap.filters import (
+    FilterConfig,
+    apply_filters,
+    crop_box,
+    crop_range,
+    radius_outlier_removal,
+    statistical_outlier_removal,
+    voxel_grid,
+)
 from v2imap.scan import Scan
 
 

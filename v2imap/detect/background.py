@@ -494,11 +494,13 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
                     cands.append((penalty, t, g1, g2, f1, f2))
         if cands:
             if free is not None and len(cands) > 1:
+                own = free.cell_keys(pts[:, :2])
                 scored = []
                 for c in cands:
                     penalty, t, g1, g2, f1, f2 = c
                     centre = f1 * (g1[0] + g1[1]) / 2 + f2 * (g2[0] + g2[1]) / 2
-                    scored.append((free.fraction(centre, t, g1[1] - g1[0], g2[1] - g2[0]) + penalty, c))
+                    scored.append((free.fraction(centre, t, g1[1] - g1[0], g2[1] - g2[0],
+                                                 own_keys=own) + penalty, c))
                 best = min(scored, key=lambda sc: sc[0])[1]
             else:
                 best = min(cands, key=lambda c: c[0])
@@ -529,8 +531,9 @@ def _static_vehicle(box: Box3D) -> bool:
     extents no larger than the class allows (street furniture is rarely that shape)."""
     if box.label not in ("Car", "Van"):
         return False
-    l, w = box.extra["visible_lw"]
-    return l <= _MAX_VISIBLE[box.label][0] and w <= _MAX_VISIBLE[box.label][1] and l >= 1.5
+    length, width = box.extra["visible_lw"]
+    lmax, wmax = _MAX_VISIBLE[box.label]
+    return 1.5 <= length <= lmax and width <= wmax
 
 
 def _inside(box: Box3D, pts_xy: np.ndarray, margin: float) -> np.ndarray:
@@ -592,9 +595,9 @@ _MAX_VISIBLE = {"Car": (5.3, 2.15), "Van": (6.0, 2.4), "Truck": (14.0, 2.8)}
 def _plausible_union(before: Box3D, after: Box3D) -> bool:
     if after.label not in _MAX_VISIBLE or before.label not in _MAX_VISIBLE:
         return False
-    l, w = after.extra["visible_lw"]
+    length, width = after.extra["visible_lw"]
     lmax, wmax = _MAX_VISIBLE[after.label]
-    if l > lmax or w > wmax:
+    if length > lmax or width > wmax:
         return False
     # the union must not turn the box by much (mod 180 deg): fragments lie along one body
     d = abs(np.angle(np.exp(2j * (after.yaw - before.yaw)))) / 2
@@ -609,18 +612,30 @@ def _flip(lo: float, hi: float, target: float, chosen: tuple[float, float]) -> t
 
 
 class _FreeSpace:
-    """BEV cells where the scan hit the ground: space the sensor saw to be empty."""
+    """Evidence against a candidate box: BEV cells where the scan hit the ground (space the
+    sensor saw to be empty) and cells of other objects' points (two objects do not overlap)."""
 
-    def __init__(self, ground_xy: np.ndarray, cell: float = 0.25):
+    def __init__(self, ground_xy: np.ndarray, objects_xy: np.ndarray | None = None,
+                 cell: float = 0.25):
         self.cell = cell
-        idx = np.floor(np.asarray(ground_xy, dtype=np.float64) / cell).astype(np.int64)
-        self.keys = np.unique(idx[:, 0] * (1 << 32) + idx[:, 1])
+        self.keys = self.cell_keys(ground_xy)
+        self.object_keys = self.cell_keys(objects_xy) if objects_xy is not None else np.zeros(0, np.int64)
+
+    def cell_keys(self, xy: np.ndarray) -> np.ndarray:
+        idx = np.floor(np.asarray(xy, dtype=np.float64).reshape(-1, 2) / self.cell).astype(np.int64)
+        return np.unique(idx[:, 0] * (1 << 32) + idx[:, 1])
+
+    @staticmethod
+    def _member(keys: np.ndarray, k: np.ndarray) -> np.ndarray:
+        if len(keys) == 0:
+            return np.zeros(len(k), dtype=bool)
+        pos = np.minimum(np.searchsorted(keys, k), len(keys) - 1)
+        return keys[pos] == k
 
     def fraction(self, centre_xy: np.ndarray, yaw: float, length: float, width: float,
-                 margin: float = 0.3) -> float:
-        """Fraction of the box interior (shrunk by ``margin``) on seen ground cells."""
-        if len(self.keys) == 0:
-            return 0.0
+                 margin: float = 0.3, own_keys: np.ndarray | None = None) -> float:
+        """Fraction of the box interior (shrunk by ``margin``) on seen ground, plus the
+        fraction on cells of points that are not the object's own."""
         u = np.arange(-length / 2 + margin, length / 2 - margin + 1e-9, self.cell)
         v = np.arange(-width / 2 + margin, width / 2 - margin + 1e-9, self.cell)
         if len(u) == 0 or len(v) == 0:
@@ -630,8 +645,11 @@ class _FreeSpace:
         x = centre_xy[0] + c * uu.ravel() - s * vv.ravel()
         y = centre_xy[1] + s * uu.ravel() + c * vv.ravel()
         k = np.floor(x / self.cell).astype(np.int64) * (1 << 32) + np.floor(y / self.cell).astype(np.int64)
-        pos = np.minimum(np.searchsorted(self.keys, k), len(self.keys) - 1)
-        return float(np.mean(self.keys[pos] == k))
+        seen_free = self._member(self.keys, k)
+        other = self._member(self.object_keys, k)
+        if own_keys is not None and len(own_keys):
+            other &= ~self._member(own_keys, k)
+        return float(np.mean(seen_free) + 0.5 * np.mean(other))
 
 
 def _grow(lo: float, hi: float, target: float, sensor: float, proj: np.ndarray | None = None,
@@ -721,8 +739,8 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
             k = key(pm)
             pos = np.minimum(np.searchsorted(tall_keys, k), len(tall_keys) - 1)
             keep &= tall_keys[pos] != k
-    free = _FreeSpace(pm[rel <= options.ground_clearance, :2]) if options.free_space else None
-    pm, ground = pm[keep], ground[keep]
+    pm, ground, ground_xy = pm[keep], ground[keep], pm[rel <= options.ground_clearance, :2]
+    free = _FreeSpace(ground_xy, pm[:, :2]) if options.free_space else None
     bg = (model.is_background(pm, options) if options.subtract_map
           else np.zeros(len(pm), dtype=bool))
     sensor_xy = T_level_sensor[:2, 3]

@@ -66,8 +66,7 @@ def _gt_trajectory(arts: dict, name: str) -> Trajectory | None:
 def run_detect(ctx: DemoContext) -> StageResult:
     from ..io.atomic import write_json
     from ..io.poses import read_tum
-    from .background import (BackgroundModel, BackgroundOptions, deskew_points,
-                             detect_background)
+    from .background import BackgroundModel, BackgroundOptions, deskew_points, detect_background
     from .results import write_detection_folder
 
     start = time.perf_counter()

@@ -135,7 +135,7 @@ def associate(boxes_a: list[Box3D], boxes_b: list[Box3D], options: FusionOptions
         valid = same & (aff <= options.max_distance)
         cost = np.where(valid, aff, 1e6)
     rows, cols = linear_sum_assignment(cost)
-    return [(int(i), int(j), float(aff[i, j])) for i, j in zip(rows, cols) if valid[i, j]]
+    return [(int(i), int(j), float(aff[i, j])) for i, j in zip(rows, cols, strict=False) if valid[i, j]]
 
 
 def _merge_pair(v: Box3D, r: Box3D, options: FusionOptions) -> Box3D:
@@ -214,7 +214,7 @@ def track_velocities(frames_map: list[Detections], options: FusionOptions = Fusi
                                  for x in prev.boxes])
                 valid = same & (d <= options.track_max_distance)
                 rows, cols = linear_sum_assignment(np.where(valid, d, 1e6))
-                for i, j in zip(rows, cols):
+                for i, j in zip(rows, cols, strict=False):
                     if not valid[i, j]:
                         continue
                     v = (B[j] - A[i]) / dt

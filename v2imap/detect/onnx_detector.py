@@ -264,10 +264,10 @@ def make_anchors(cfg: ModelConfig, H: int, W: int) -> tuple[np.ndarray, list[str
     per_cell = []
     names = []
     for a in cfg.anchors:
-        l, w, h = a.size_lwh
-        zc = a.z + h / 2 if cfg.anchor_z == "bottom" else a.z
+        la, wa, ha = a.size_lwh
+        zc = a.z + ha / 2 if cfg.anchor_z == "bottom" else a.z
         for rot in a.rotations:
-            per_cell.append([0.0, 0.0, zc, l, w, h, rot])
+            per_cell.append([0.0, 0.0, zc, la, wa, ha, rot])
             names.append(a.label)
     per_cell = np.array(per_cell)
     A = len(per_cell)
@@ -287,14 +287,14 @@ def decode_boxes(deltas: np.ndarray, anchors: np.ndarray, dir_labels: np.ndarray
     xa, ya, za, la, wa, ha, ra = anchors.T
     dx, dy, dz, dl, dw, dh, dr = deltas.T
     d = np.sqrt(la**2 + wa**2)
-    l, w, h = np.exp(dl) * la, np.exp(dw) * wa, np.exp(dh) * ha
+    length, width, height = np.exp(dl) * la, np.exp(dw) * wa, np.exp(dh) * ha
     z = dz * ha + za
     yaw = dr + ra
     if dir_labels is not None:
         yaw = (_limit_period(yaw - cfg.dir_offset, cfg.dir_limit_offset, np.pi) + cfg.dir_offset
                + np.pi * dir_labels)
     yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
-    return np.stack([dx * d + xa, dy * d + ya, z, l, w, h, yaw], axis=1)
+    return np.stack([dx * d + xa, dy * d + ya, z, length, width, height, yaw], axis=1)
 
 
 def rotated_nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float,

@@ -129,7 +129,7 @@ def read_kitti_results(folder: str | os.PathLike, *, calib_folder: str | os.Path
         raise InputError(f"{label_dir} holds no KITTI label files (*.txt)")
     stamps = _stamps_for(folder, names, period_ns)
     frames = []
-    for name, stamp in zip(names, stamps):
+    for name, stamp in zip(names, stamps, strict=False):
         T = T_camera_lidar
         if calib_folder is not None:
             T = read_kitti_calib(Path(calib_folder) / f"{name}.txt").T_camera_lidar
@@ -150,7 +150,7 @@ def read_dair_results(folder: str | os.PathLike, *, frame_id: str = "lidar",
         raise InputError(f"{folder} holds no DAIR-V2X JSON files (*.json)")
     stamps = _stamps_for(folder, names, period_ns)
     frames = [Detections(int(s), frame_id, read_dair_labels(folder / f"{n}.json", frame_id=frame_id))
-              for n, s in zip(names, stamps)]
+              for n, s in zip(names, stamps, strict=False)]
     return DetectionFolder(names, frames, {"frame_id": frame_id, "box_frame": "sensor"})
 
 
@@ -213,7 +213,7 @@ def write_detection_folder(folder: str | os.PathLike, frames: list[Detections], 
     names = names or [frame_name(i) for i in range(len(frames))]
     (folder / "labels").mkdir(parents=True, exist_ok=True)
     rows = ["frame,stamp_ns,boxes"]
-    for name, det in zip(names, frames):
+    for name, det in zip(names, frames, strict=False):
         labels = boxes_to_labels(det.boxes, T_camera_frame)
         write_text(folder / "labels" / f"{name}.txt", format_labels(labels, with_score=True))
         rows.append(f"{name},{int(det.stamp_ns)},{len(det.boxes)}")

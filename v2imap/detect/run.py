@@ -208,8 +208,13 @@ def _make_detector(config: DetectConfig):
             return det.detect(feats, stamp_ns=scan.stamp_ns, frame_id=scan.frame_id or "lidar")
         return run_onnx, {"model": str(config.model), "model_sha256": det.sha256}
 
-    from .background import (BackgroundModel, BackgroundOptions, deskew_points,
-                             detect_background, detect_without_map)
+    from .background import (
+        BackgroundModel,
+        BackgroundOptions,
+        deskew_points,
+        detect_background,
+        detect_without_map,
+    )
 
     try:
         options = BackgroundOptions(**{**config.options, "output_frame": config.box_frame})

@@ -123,9 +123,10 @@ class SalvageReader:
                     types.update(get_types_from_msg(text, msgtype))
             except Exception:  # a damaged definition: fall back on the default store's type
                 continue
-        missing = {k: v for k, v in self.default_typestore.fielddefs.items() if k not in types}
-        types.update(missing)
-        empty.register(types)
+        try:
+            empty.register(types)  # the bag's definitions carry their dependencies
+        except Exception:  # incomplete definitions: the default store must do
+            return self.default_typestore
         return empty
 
     def topics(self) -> dict[str, Any]:
@@ -134,9 +135,10 @@ class SalvageReader:
         return {t: TopicInfo(t, m, c) for t, (m, c) in sorted(self._counts.items())}
 
     def deserialize(self, raw: bytes, msgtype: str) -> Any:
+        store = self.typestore if msgtype in self.typestore.types else self.default_typestore
         if self.is_ros1:
-            return self.typestore.deserialize_ros1(raw, msgtype)
-        return self.typestore.deserialize_cdr(raw, msgtype)
+            return store.deserialize_ros1(raw, msgtype)
+        return store.deserialize_cdr(raw, msgtype)
 
     def messages(self, topics: set[str] | None, start: int | None, end: int | None
                  ) -> Iterator[tuple[str, str, int, bytes]]:

@@ -68,40 +68,45 @@ class BagInfo:
 
 
 def bag_info(path: str | os.PathLike) -> BagInfo:
-    """Summarise a bag (reads one message of each cloud and image topic)."""
+    """Summarise a bag: one pass over the messages for counts and rates (bag time); the first
+    message of each cloud and image topic is decoded for its layout."""
     from .pointcloud2 import pointcloud2_layout
 
     with open_bag(path) as bag:
         topics = bag.topics
-        out: list[TopicSummary] = []
+        stamps: dict[str, list[int]] = {t: [] for t in topics}
+        first_raw: dict[str, Any] = {}
         fault = None
+        try:
+            for m in bag.messages(raw=True):
+                stamps[m.topic].append(m.bag_stamp_ns)
+                if m.topic not in first_raw and m.msgtype in SCAN_TYPES + IMAGE_TYPES:
+                    first_raw[m.topic] = m.msg
+        except BagReadError as exc:
+            fault = exc.detail
+        out: list[TopicSummary] = []
         for name, t in topics.items():
             s = TopicSummary(name, t.msgtype, t.count)
-            if t.msgtype in SCAN_TYPES + IMAGE_TYPES:
+            st = stamps[name]
+            if len(st) > 1 and st[-1] > st[0]:
+                s.rate_hz = (len(st) - 1) / ((st[-1] - st[0]) * 1e-9)
+            if name in first_raw:
                 try:
-                    stamps = []
+                    first = bag.deserialize(first_raw[name], t.msgtype)
+                except Exception as exc:  # a damaged first message: report, do not fail
+                    fault = fault or f"{name}: {exc}"
                     first = None
-                    for m in bag.messages([name], raw=True):
-                        stamps.append(m.bag_stamp_ns)
-                        if first is None:
-                            first = bag.deserialize(m.msg, m.msgtype)
-                    if len(stamps) > 1 and stamps[-1] > stamps[0]:
-                        s.rate_hz = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
-                    if first is not None and t.msgtype == POINTCLOUD2:
-                        lay = pointcloud2_layout(first)
-                        s.fields, s.points = lay.fields, lay.points
-                    elif first is not None and t.msgtype == VELODYNE_SCAN:
-                        s.fields = ("packets",)
-                        s.points = len(first.packets) * 384
-                        s.size = f"{len(first.packets)} packets"
-                    elif first is not None and t.msgtype == IMAGE:
-                        s.size = f"{first.width}x{first.height} {first.encoding}"
-                    elif first is not None:
-                        s.size = str(first.format)
-                except BagReadError as exc:
-                    fault = exc.detail
-            elif t.count > 1 and bag.end_ns > bag.start_ns:
-                s.rate_hz = None
+                if first is not None and t.msgtype == POINTCLOUD2:
+                    lay = pointcloud2_layout(first)
+                    s.fields, s.points = lay.fields, lay.points
+                elif first is not None and t.msgtype == VELODYNE_SCAN:
+                    s.fields = ("packets",)
+                    s.points = len(first.packets) * 384
+                    s.size = f"{len(first.packets)} packets"
+                elif first is not None and t.msgtype == IMAGE:
+                    s.size = f"{first.width}x{first.height} {first.encoding}"
+                elif first is not None:
+                    s.size = str(first.format)
             out.append(s)
         return BagInfo(str(path), bag.start_ns, bag.end_ns, bag.message_count, out,
                        bag.salvaged, fault or (bag.open_fault if bag.salvaged else None))

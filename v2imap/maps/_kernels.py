@@ -22,8 +22,16 @@ Conventions shared with the twin
 
 from __future__ import annotations
 
-import numpy as np
-from numba import njit, prange
+import os
+
+# numba's OpenMP threads spin while waiting by default; on a shared or busy machine that made
+# 2-thread alignments 20x slower than 1 thread (measured: 900 ms vs 40 ms at load 7 on 2
+# cores). Passive waiting costs nothing measurable when the machine is idle. setdefault:
+# a user's own OMP_WAIT_POLICY wins; it must be set before the OpenMP runtime loads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 _BIAS = 1 << 20
 _LIMIT = 1 << 21

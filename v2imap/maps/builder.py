@@ -944,6 +944,7 @@ class InputSpec:
     path: str
     topic: str | None = None
     init: tuple[float, ...] | None = None   # 16 numbers (row-major 4x4) or None
+    more_files: tuple[str, ...] = ()        # further cloud files of the same sequence
 
 
 def _kind(path: Path) -> str:
@@ -979,15 +980,14 @@ def _stamp_from_name(p: Path) -> int | None:
 def _cloud_files_scans(files: list[Path], skip: int) -> Iterator[Scan]:
     from ..io.clouds import read_cloud
 
-    # file names that are stamps (extract's <stamp_ns>.pcd) give the clock; otherwise 10 Hz
+    # file names that are stamps (extract's <stamp_ns>.pcd) give the clock; otherwise the
+    # files are taken as consecutive sweeps at 10 Hz
+    named = all(_stamp_from_name(f) is not None for f in files)
     for i, f in enumerate(files):
         if i < skip:
             continue
         scan = read_cloud(f)
-        stamp = _stamp_from_name(f)
-        if stamp is None:
-            stamp = scan.stamp_ns if scan.stamp_ns else i * 100_000_000
-        scan.stamp_ns = int(stamp)
+        scan.stamp_ns = int(_stamp_from_name(f)) if named else i * 100_000_000
         yield scan
 
 
@@ -1069,7 +1069,13 @@ def iter_input_scans(spec: InputSpec, *, skip: int = 0) -> Iterator[Scan]:
     """Scans of one input in time order, leaving out the first ``skip`` (resume)."""
     path = Path(spec.path)
     kind = _kind(path)
-    if kind == "bag":
+    if spec.more_files:
+        files = [path] + [Path(f) for f in spec.more_files]
+        for f in files:
+            if _kind(f) != "cloud":
+                raise InputError(f"{f}: a file sequence must be point-cloud files only")
+        yield from _cloud_files_scans(files, skip)
+    elif kind == "bag":
         yield from _bag_scans(path, _bag_topic(path, spec.topic), skip)
     elif kind == "index":
         index = path if path.is_file() else path / "index.csv"
@@ -1098,6 +1104,8 @@ def _count_input(spec: InputSpec) -> int | None:
     try:
         path = Path(spec.path)
         kind = _kind(path)
+        if spec.more_files:
+            return 1 + len(spec.more_files)
         if kind == "bag":
             from ..io.bags import open_bag
 
@@ -1144,7 +1152,8 @@ class BuildMapJob:
     preview: bool = True
 
     def fingerprint(self) -> str:
-        d = {"inputs": [[str(Path(i.path).resolve()), i.topic, i.init] for i in self.inputs],
+        d = {"inputs": [[str(Path(i.path).resolve()), i.topic, i.init,
+                         [str(Path(f).resolve()) for f in i.more_files]] for i in self.inputs],
              "options": self.options.to_dict(), "origin": self.origin,
              "max_frames": self.max_frames}
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
@@ -1214,9 +1223,10 @@ def build_map_job(job: BuildMapJob, *, progress: Callable[[int, int | None], Non
     if not job.inputs:
         raise UsageError("build-map needs at least one INPUT (bag, extract folder, index.csv or clouds)")
     for spec in job.inputs:
-        _kind(Path(spec.path))  # fail fast on a missing/unknown input, before touching MAPDIR
+        for f in (spec.path, *spec.more_files):
+            _kind(Path(f))  # fail fast on a missing/unknown input, before touching MAPDIR
     out = prepare_output_dir(job.output, force=job.force, resume=job.resume,
-                             inputs=[i.path for i in job.inputs])
+                             inputs=[f for i in job.inputs for f in (i.path, *i.more_files)])
     fp = job.fingerprint()
     builder: MapBuilder | None = None
     progress_by_input = [0] * len(job.inputs)

@@ -1083,13 +1083,27 @@ def _nms(seeds: np.ndarray, dist_m: float, dyaw: float, keep: int) -> np.ndarray
 
 
 def _make_ndt_options(ndt, o: LocalizeOptions, *, search: bool = False):
-    """The engine's options for tracking (or for aligning search hypotheses), from ours."""
-    return ndt.NdtOptions(resolution=o.resolution,
-                          coarse_to_fine=tuple(o.search_coarse_to_fine if search else o.coarse_to_fine),
-                          max_iterations=o.max_iterations,
-                          transformation_epsilon=o.transformation_epsilon,
-                          rotation_epsilon=o.rotation_epsilon,
-                          min_nvtl_ratio=o.engine_min_nvtl_ratio)
+    """The engine's options for tracking (or for aligning search hypotheses), from ours.
+
+    The engine's own plausibility floors are relaxed: a roadside map seen from a car far from
+    the pole matches only part of the scan (fit ratio ~0.3 at the true pose); the localizer's
+    gates, relative to its own history and to competing hypotheses, decide instead."""
+    import dataclasses
+
+    wanted = {
+        "resolution": o.resolution,
+        "coarse_to_fine": tuple(o.search_coarse_to_fine if search else o.coarse_to_fine),
+        "max_iterations": o.max_iterations,
+        "transformation_epsilon": o.transformation_epsilon,
+        "rotation_epsilon": o.rotation_epsilon,
+        "min_nvtl_ratio": o.engine_min_nvtl_ratio,
+        "min_fit_ratio": 0.0,
+        "min_overlap": 0.05,
+        "max_correction": None,
+        "max_correction_deg": None,
+    }
+    known = {f.name for f in dataclasses.fields(ndt.NdtOptions)}
+    return ndt.NdtOptions(**{k: v for k, v in wanted.items() if k in known})
 
 
 def localize_scans(scans: Iterable[Scan | None], lmap: LocalizationMap,

@@ -115,6 +115,7 @@ class NdtOptions:
     min_points_per_voxel: int | None = None  # None = the map's (6 unless built otherwise)
     eigenvalue_ratio: float | None = None    # None = the map's (0.01 unless built otherwise)
     coarse_max_points: int = 4000            # source points used at coarse levels (stride subsample)
+    coarse_points_scale: float = 2.0         # level r uses coarse_max_points * min(1, scale / r)
     min_overlap: float = 0.1                 # fraction of source points near a map voxel
     min_nvtl_ratio: float = 0.25             # NVTL / (-d1) below this: not a plausible pose
     min_fit_ratio: float = 0.6               # fraction of matched points that fit their voxel
@@ -566,7 +567,9 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
             if lvl.num_gaussians == 0:
                 per_level[f"{r:g}"] = 0
                 continue
-            s = src if final else _subsample(src, opts.coarse_max_points)
+            # coarse levels: fewer points the coarser (each point sees bigger, denser voxels)
+            s = src if final else _subsample(
+                src, int(opts.coarse_max_points * min(1.0, opts.coarse_points_scale / r)))
             ev = _Evaluator(s, lvl, opts.neighbor_search, opts.outlier_ratio)
             f = 1.0 if final else opts.coarse_epsilon_factor * r / opts.resolution
             max_step = opts.max_step if opts.max_step is not None else r

@@ -155,7 +155,7 @@ def pixel_rays(camera: CameraModel, pixels_uv: np.ndarray | None = None) -> np.n
 def _shade(caster: RayCaster, origin: np.ndarray, d_world: np.ndarray,
            opts: RenderOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     hits = caster.cast(origin, d_world, max_range=opts.max_range)
-    albedo, _ = caster.shade_inputs(hits)
+    albedo, _ = caster.shade_inputs(hits, reflectivity=False)
     sun = np.asarray(opts.sun_dir, dtype=np.float64)
     sun /= np.linalg.norm(sun)
     n = hits.normal

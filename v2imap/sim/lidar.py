@@ -118,7 +118,7 @@ def simulate_sweep(scene: Scene | RayCaster, T_world_lidar: np.ndarray, model: L
     r = hits.t
     ok = np.isfinite(r) & (r >= model.min_range)
     cos_inc = np.abs(np.einsum("ij,ij->i", np.nan_to_num(hits.normal), d_world))
-    _, refl = caster.shade_inputs(hits)
+    _, refl = caster.shade_inputs(hits, colors=False)
     with np.errstate(divide="ignore", invalid="ignore"):
         signal = refl * cos_inc * (model.max_range / np.where(ok, r, np.inf)) ** 2
     ok &= signal >= model.min_signal

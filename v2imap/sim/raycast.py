@@ -110,9 +110,11 @@ class RayCaster:
             normal = np.where(closer[:, None], nb, normal)
         return t, idx, normal
 
-    def shade_inputs(self, hits: Hits) -> tuple[np.ndarray, np.ndarray]:
+    def shade_inputs(self, hits: Hits, *, colors: bool = True,
+                     reflectivity: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Colour (N,3) and reflectivity (N,) of every hit point (zero for misses), from each
-        mesh's material and texture callbacks."""
+        mesh's material and texture callbacks (a camera needs no reflectivity, a LiDAR no
+        colour: skipping one halves the texture work)."""
         n = len(hits.t)
         rgb = np.zeros((n, 3))
         refl = np.zeros(n)
@@ -128,6 +130,8 @@ class RayCaster:
             if m < 0:
                 continue
             pts = hits.points[group]
-            rgb[group] = meshes[m].colors_at(pts)
-            refl[group] = meshes[m].reflectivity_at(pts)
+            if colors:
+                rgb[group] = meshes[m].colors_at(pts)
+            if reflectivity:
+                refl[group] = meshes[m].reflectivity_at(pts)
         return rgb, refl

@@ -1,0 +1,171 @@
+"""The demo's build-map stage, and the map-quality figures measured against the simulator's
+exact ground truth (used by the stage, the tests and ``bench/bench_build_map.py``).
+
+Figures:
+* ``surface RMS``: RMS distance of map points to the true surfaces — the static scene meshes
+  plus the objects that do not move during the recording (parked and queued cars are real
+  surfaces of the map), from Open3D's exact point-to-triangle distance.
+* ``ghost fraction``: share of map points inside the volume swept by the moving objects
+  (their boxes at every frame stamp and 3 instants between stamps; the bottom 0.1 m of each
+  box is left out, since the road under a car is rightly in the map).
+* trajectory errors: evo APE (translation RMSE, rotation RMSE) of ``poses.tum`` against the
+  ground-truth sensor poses. The first pose is given to build-map as the georeference
+  (``--init``, the surveyed pose of the roadside unit), so the comparison is in the world frame.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..demo import DemoContext, StageResult
+
+__all__ = ["run", "surface_distances", "ghost_mask", "moving_actors", "simulate_rig_scans",
+           "map_quality"]
+
+
+def moving_actors(scn) -> list:
+    """Actors whose pose changes during the recording (the ego vehicle included)."""
+    st = scn.stamps_ns
+    t0, t1 = scn.seconds(int(st[0])), scn.seconds(int(st[-1]))
+    out = []
+    for a in scn.actors:
+        T0 = a.T_world_object(t0, scn.layout)
+        T1 = a.T_world_object(t1, scn.layout)
+        if a.speed != 0.0 and np.linalg.norm(T0[:3, 3] - T1[:3, 3]) > 1e-6:
+            out.append(a)
+    return out
+
+
+def surface_distances(points_world: np.ndarray, scn, *, exclude_track_ids: tuple[int, ...] = ()
+                      ) -> np.ndarray:
+    """Distance (m) of each point to the nearest true surface: static meshes plus the meshes of
+    objects that stand still for the whole recording."""
+    from .._open3d import import_open3d
+
+    o3d = import_open3d()
+    rs = o3d.t.geometry.RaycastingScene()
+    meshes = [m for m in scn.scene.meshes if m.kind == "static"]
+    moving = {a.track_id for a in moving_actors(scn)}
+    t0 = scn.seconds(int(scn.stamps_ns[0]))
+    for a in scn.actors:
+        if a.track_id in moving or a.track_id in exclude_track_ids:
+            continue
+        meshes.append(a.mesh.posed(a.T_world_object(t0, scn.layout)))
+    for m in meshes:
+        if len(m.triangles):
+            rs.add_triangles(o3d.core.Tensor(m.vertices.astype(np.float32)),
+                             o3d.core.Tensor(m.triangles.astype(np.uint32)))
+    if len(points_world) == 0:
+        return np.zeros(0)
+    q = o3d.core.Tensor(np.ascontiguousarray(points_world, dtype=np.float32))
+    return rs.compute_distance(q).numpy().astype(np.float64)
+
+
+def ghost_mask(points_world: np.ndarray, scn, *, floor_margin: float = 0.1, substeps: int = 4,
+               exclude_track_ids: tuple[int, ...] = ()) -> np.ndarray:
+    """True for points inside the volume swept by any moving object during the recording."""
+    pts = np.asarray(points_world, dtype=np.float64)
+    inside = np.zeros(len(pts), dtype=bool)
+    st = scn.stamps_ns
+    times = np.linspace(scn.seconds(int(st[0])), scn.seconds(int(st[-1])),
+                        max(2, (len(st) - 1) * substeps + 1))
+    for a in moving_actors(scn):
+        if a.track_id in exclude_track_ids:
+            continue
+        l, w, h = a.size_lwh
+        for t in times:
+            T = a.T_world_object(float(t), scn.layout)
+            c = T[:3, 3]
+            near = np.abs(pts[:, 0] - c[0]) < l + w
+            near &= np.abs(pts[:, 1] - c[1]) < l + w
+            if not near.any():
+                continue
+            q = (pts[near] - c) @ T[:3, :3]
+            hit = (np.abs(q[:, 0]) < l / 2) & (np.abs(q[:, 1]) < w / 2)
+            hit &= (q[:, 2] > -h / 2 + floor_margin) & (q[:, 2] < h / 2)
+            idx = np.flatnonzero(near)
+            inside[idx[hit]] = True
+    return inside
+
+
+def simulate_rig_scans(seed: int, frames: int, rig: str = "roadside"):
+    """(scenario, scans, ground-truth Trajectory) of one rig, straight from the simulator (no
+    bag): the roadside HDL-32E or the vehicle VLP-16 (swept, ego body left out)."""
+    from ..sim.lidar import simulate_scan
+    from ..sim.traffic import build_scenario
+    from ..trajectory import Trajectory
+
+    scn = build_scenario(seed, frames)
+    model = scn.rig(rig).lidar_model
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 991]))
+    exclude = (scn.ego.track_id,) if rig == "vehicle" else ()
+    scans, poses = [], []
+    for st in (int(s) for s in scn.stamps_ns):
+        T0 = scn.T_world_lidar(rig, st)
+        T1 = scn.T_world_lidar(rig, st + model.period_ns) if rig == "vehicle" else None
+        scans.append(simulate_scan(scn.scene_at(st, exclude_track_ids=exclude), T0, model, rng,
+                                   stamp_ns=st, T_world_lidar_end=T1, frame_id=f"{rig}_lidar"))
+        poses.append(T0)
+    return scn, scans, Trajectory(scn.stamps_ns, np.stack(poses))
+
+
+def map_quality(points_world: np.ndarray, scn, trajectory, gt_trajectory, *,
+                exclude_track_ids: tuple[int, ...] = ()) -> dict[str, float]:
+    """Surface RMS / p95 (m), ghost fraction, evo APE translation RMSE (m) and rotation RMSE
+    (deg) of a built map and its trajectory (both in the world frame)."""
+    from .trajectory_eval import evaluate_trajectory
+
+    d = surface_distances(points_world, scn, exclude_track_ids=exclude_track_ids)
+    ghosts = ghost_mask(points_world, scn, exclude_track_ids=exclude_track_ids)
+    out = {
+        "surface_rms_m": float(np.sqrt(np.mean(d ** 2))) if len(d) else float("nan"),
+        "surface_p95_m": float(np.percentile(d, 95)) if len(d) else float("nan"),
+        "ghost_fraction": float(ghosts.mean()) if len(ghosts) else 0.0,
+        "map_points": int(len(points_world)),
+    }
+    if len(trajectory) >= 2:
+        e = evaluate_trajectory(trajectory, gt_trajectory)
+        out["ate_rmse_m"] = float(e.ape_translation["rmse"])
+        out["are_rmse_deg"] = float(e.ape_rotation_deg["rmse"])
+    return out
+
+
+def run(ctx: DemoContext) -> StageResult:
+    """Build the map of the simulated roadside recording into ``ctx.out/map`` (sets
+    ``map_dir``) and score it against the ground truth."""
+    from ..io.map_files import read_map
+    from ..io.poses import read_tum
+    from ..sim.recording import TOPICS
+    from ..sim.traffic import build_scenario
+    from .builder import BuildMapJob, BuildMapOptions, InputSpec, build_map_job
+
+    start = time.perf_counter()
+    bag = Path(ctx.artifacts["bag"])
+    gt_dir = Path(ctx.artifacts["gt_dir"])
+    gt = read_tum(gt_dir / "roadside_lidar_poses.tum")
+    out = Path(ctx.out) / "map"
+    job = BuildMapJob(inputs=(InputSpec(str(bag), TOPICS[("roadside", "lidar")],
+                                        tuple(gt.T_world_sensor[0].reshape(-1).tolist())),),
+                      output=str(out), options=BuildMapOptions(), tiles=20.0, package=True,
+                      force=True)
+    summary = build_map_job(job)
+    ctx.artifacts["map_dir"] = out
+    m = read_map(out)
+    scn = build_scenario(ctx.seed, ctx.frames)
+    q = map_quality(m.points_map(), scn, m.trajectory, gt)
+    metrics: dict[str, float | int | str] = {
+        "map points": q["map_points"],
+        "surface RMS cm": round(100 * q["surface_rms_m"], 2),
+        "ghost %": round(100 * q["ghost_fraction"], 3),
+        "ATE cm": round(100 * q.get("ate_rmse_m", float("nan")), 2),
+        "rot err deg": round(q.get("are_rmse_deg", float("nan")), 4),
+        "frames/s": round(summary.fps, 1),
+        "skipped": len(summary.skipped),
+        "package kB": round((summary.package_bytes or 0) / 1024, 1),
+    }
+    ok = q["surface_rms_m"] < 0.05 and len(summary.skipped) < max(1, summary.frames // 5)
+    return StageResult("build-map", metrics, time.perf_counter() - start, [out / "preview.png"], ok,
+                       "first pose from ground truth (surveyed RSU pose) georeferences the map")
