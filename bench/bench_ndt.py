@@ -150,7 +150,9 @@ def main(argv=None) -> int:
     for rnd in range(args.rounds):
         for row in run_anchor("small_gicp_gicp,small_gicp_vgicp", f"identity#{rnd}", args.repeats):
             anchors.setdefault((row["method"], row["threads"]), []).append(row)
-        for row in run_anchor("o3d_icp_p2l", f"identity#{rnd}", args.repeats, threads="1"):
+        # all three Open3D methods vote in the consensus, as in REFERENCE.md's Python part
+        for row in run_anchor("o3d_icp_p2p,o3d_icp_p2l,o3d_gicp", f"identity#{rnd}",
+                              args.repeats if rnd == 0 else 3, threads="1"):
             anchors.setdefault((row["method"], row["threads"]), []).append(row)
         for search, th in variants:
             ms, r = time_ours(src, m, NdtOptions(neighbor_search=search, num_threads=th), args.repeats)
@@ -179,10 +181,12 @@ def main(argv=None) -> int:
         return d[0] <= 0.1 and d[1] <= 0.5
 
     print()
+    print("REFERENCE.md consensus (9 methods incl. PCL/ndt_omp): t = [0.4830, 0.1147, -0.0240] m, "
+          "|r| = 0.759°")
     print(f"consensus of this run's anchors: t = {np.round(C[:3, 3], 4).tolist()} m, "
           f"|r| = {rotation_angle_deg(C):.3f}°; REFERENCE.md NDT optimum (ndt_omp DIRECT7) "
           f"is {fmt(delta(C, T_opt))} from it")
-    print(f"NdtMap build (target, 1 m + derived 2 m and 4 m levels): median "
+    print(f"NdtMap build (target, 1 m + derived 2, 4, 8 m levels): median "
           f"{statistics.median(build_ms):.1f} ms over {len(build_ms)}")
     print()
     head = ["method", "threads", "median ms", "x small_gicp GICP(1)", "iters",
@@ -193,7 +197,7 @@ def main(argv=None) -> int:
     for (search, th), runs in ours.items():
         mss = [x[0] for x in runs]
         r = runs[0][1]
-        ratio = (f"{statistics.median([a / b for a, b in zip(mss, gicp_ms)]):.2f}"
+        ratio = (f"{statistics.median([a / b for a, b in zip(mss, gicp_ms, strict=True)]):.2f}"
                  if len(gicp_ms) == len(mss) else "n/a")
         cells = [f"v2imap NDT {search}", str(th), f"{statistics.median(mss):.1f}", ratio,
                  str(r.iterations), fmt(delta(C, r.T_target_source)),
@@ -211,7 +215,7 @@ def main(argv=None) -> int:
         print("| " + " | ".join(cells) + " |")
     for (meth, th), rows in anchors.items():
         mss = [x["median_ms"] for x in rows]
-        ratio = (f"{statistics.median([a / b for a, b in zip(mss, gicp_ms)]):.2f}"
+        ratio = (f"{statistics.median([a / b for a, b in zip(mss, gicp_ms, strict=True)]):.2f}"
                  if len(gicp_ms) == len(mss) else "n/a")
         r = rows[0]
         cells = [f"{meth} ({r['impl']})", str(th), f"{statistics.median(mss):.1f}", ratio,
@@ -258,7 +262,7 @@ def main(argv=None) -> int:
                     rows = run_anchor(meth, "sweep", 1, init, threads="1")
                     cells.append("n/a" if not rows else
                                  ("yes" if ok_cons(rows[0]["T"]) else
-                                  f"NO ({delta(C, rows[0]['T'])[0]:.2f} m)"))
+                                  "NO ({:.2f} m / {:.1f}°)".format(*delta(C, rows[0]["T"]))))
                 print(f"| {meth} | {x:g} | " + " | ".join(cells) + " |")
     print("| ndt_omp DIRECT7 (REFERENCE.md) | 0.5-3 | converges to 3 m / 30° only with 40+ iterations | | |")
     return 0

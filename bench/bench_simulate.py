@@ -51,12 +51,14 @@ def main() -> None:
     cfg = SimulateConfig(frames=args.frames, camera_every=2, image_width=w, image_height=h,
                          format=args.format)
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
+        start, cpu0 = time.perf_counter(), time.process_time()
         summary = simulate(cfg, Path(tmp) / "sim")
-        total = time.perf_counter() - start
+        total, cpu = time.perf_counter() - start, time.process_time() - cpu0
     images = sum(n for t, n in summary["topics"].items() if t.endswith("image_raw"))
     print(f"frames per LiDAR: {args.frames}, camera frames: {images} at {w}x{h}")
-    print(f"simulate total: {total:.1f} s (goal < 60 s for 100 + 100 + 100 frames)")
+    print(f"simulate total: {total:.1f} s wall, {cpu:.1f} s CPU over all threads "
+          f"(goal < 60 s wall on 2 cores for 100 + 100 + 100 frames; the wall time depends on "
+          f"what else runs, the CPU time does not)")
     for k, v in summary["timings"].items():
         print(f"  {k:15s} {v:8.2f} s")
     print(f"bare Open3D ray cast of the LiDAR rays: {base:.2f} s -> LiDAR path / bare cast = "

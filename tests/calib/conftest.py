@@ -22,7 +22,7 @@ def calib_vlp16():
 
 @pytest.fixture(scope="session")
 def calib_small_rendered():
-    """640x480 renders: 6 pair views and 12 close intrinsic views."""
+    """640x480 renders: 6 pair views and 15 close intrinsic views."""
     cfg = CalibScenarioConfig(width=640, height=480, fx=560.0, fy=560.0, cx=322.0, cy=239.0,
-                              n_views=6, n_intrinsic_views=12, seed=1)
+                              n_views=6, n_intrinsic_views=15, seed=1)
     return simulate_calibration(cfg)

@@ -10,10 +10,16 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from v2imap.calib import extrinsics as E
-from v2imap.calib.extrinsics import (BoardNotFound, ExtrinsicOptions, ExtrinsicView,
-                                     calibrate_extrinsic, closed_form_from_planes,
-                                     estimate_ring_ids, find_board_in_scan,
-                                     solve_from_board_features)
+from v2imap.calib.extrinsics import (
+    BoardNotFound,
+    ExtrinsicOptions,
+    ExtrinsicView,
+    calibrate_extrinsic,
+    closed_form_from_planes,
+    estimate_ring_ids,
+    find_board_in_scan,
+    solve_from_board_features,
+)
 from v2imap.errors import CalibrationError
 from v2imap.geometry import T_from_xyzrpy, invert_T, xyzrpy_from_T
 
@@ -162,7 +168,7 @@ def test_calib_rings_from_elevation_when_field_missing(calib_vlp16):
     ids = estimate_ring_ids(scan.points_xyz)
     true = scan.fields["ring"].astype(int)
     # same partition: one estimated id per true ring and vice versa
-    pairs = set(zip(ids.tolist(), true.tolist()))
+    pairs = set(zip(ids.tolist(), true.tolist(), strict=False))
     assert len(pairs) == len(set(true.tolist())) == len(set(ids.tolist()))
     no_ring = type(scan)(scan.points_xyz, scan.stamp_ns, scan.frame_id, {})
     lb = find_board_in_scan(no_ring, calib_vlp16.board)
@@ -188,3 +194,14 @@ def test_calib_acfr_vlp16_features_land_within_authors_spread(shared_data):
     lo, hi = est.min(axis=0), est.max(axis=0)
     assert np.all((ours >= lo) & (ours <= hi)), (ours, lo, hi)
     assert np.all(np.abs(ours - est.mean(axis=0)) <= 2.5 * est.std(axis=0))
+
+
+def test_calib_wrong_board_size_is_flagged(calib_vlp16):
+    scn = calib_vlp16
+    w, h = scn.board.plate_size
+    wrong = replace(scn.board, width=w + 0.15, height=h + 0.15)
+    res = calibrate_extrinsic(_views(scn)[:6], scn.camera, wrong,
+                              ExtrinsicOptions(bootstrap=0, held_out=False))
+    assert res.summary["edge_offset_mm"] == pytest.approx(-75.0, abs=15.0)
+    assert any(re.match(r"the LiDAR board edges lie [\d.]+ cm inside the plate outline .*check "
+                        r"--board-size", w) for w in res.warnings), res.warnings

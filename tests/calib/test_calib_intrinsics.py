@@ -118,3 +118,17 @@ def test_calib_intrinsics_job_lists_images_without_board(tmp_path, calib_small_r
                  "config.yaml", "coverage.png", "overlays/v000.png"):
         assert (out / name).exists(), name
     assert report["camera"]["fx"] == pytest.approx(scn.camera.fx, rel=0.003)
+
+
+def test_calib_charuco_board_detected_with_ids():
+    board = BoardSpec(9, 7, 0.04, kind="charuco")
+    img = board.charuco_board().generateImage((1000, 800), marginSize=50)
+    det = detect_board(img, board)
+    assert det.found and det.method == "charuco"
+    assert np.array_equal(det.ids, np.arange(63))      # object-point order: row-major, x along columns
+    step = det.corners[1] - det.corners[0]
+    assert step[0] == pytest.approx(87.0, abs=1.0) and abs(step[1]) < 0.5
+    down = det.corners[9] - det.corners[0]
+    assert down[1] == pytest.approx(87.0, abs=1.0) and abs(down[0]) < 0.5
+    miss = detect_board(np.full((480, 640), 200, np.uint8), board)
+    assert not miss.found and miss.reason == "ChArUco board: only 0 corners found, need ≥ 6"

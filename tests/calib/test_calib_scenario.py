@@ -68,3 +68,9 @@ def test_calib_extrinsic_from_bag(tmp_path, calib_small_rendered):
     assert len(res.used) == len(scn.views)
     assert all(r["dt_ms"] == pytest.approx(-7.0) for r in res.views)
     assert np.linalg.norm(res.T_camera_lidar[:3, 3] - scn.T_camera_lidar[:3, 3]) < 0.02
+    # the same bag's image topic feeds the intrinsic calibration
+    from v2imap.calib.pipeline import IntrinsicsJob, run_intrinsics_job
+
+    si = run_intrinsics_job(IntrinsicsJob(output=str(tmp_path / "intr"), board=board, bag=str(bag),
+                                          topic="/image", overlays=False))
+    assert si["images"] == len(scn.views) + 1 and si["views_used"] >= 5

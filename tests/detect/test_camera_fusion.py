@@ -75,5 +75,41 @@ def test_camera_fusion_gain_on_simulated_frames(tmp_path):
         after.append([b for b, i in zip(fused, inside, strict=True) if i])
     gain = camera_gain(gts, before, after, iou=0.3)
     assert sum(len(g) for g in gts) >= 10
-    print("camera gain", gain)
     assert gain["gain"] > 0.0, gain
+
+
+def test_onnx_image_detector(tmp_path):
+    """A tiny ONNX 2D detector: one box at fixed input pixels whose score is the mean image
+    brightness; boxes are scaled back to the image and thresholded."""
+    import pytest
+
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper, numpy_helper
+
+    from v2imap.detect.camera_fusion import OnnxImageDetector
+    from v2imap.errors import ModelError
+
+    inits = [numpy_helper.from_array(np.array([[10.0, 20.0, 50.0, 60.0]], np.float32), "box"),
+             numpy_helper.from_array(np.array([[1.0]], np.float32), "cls"),
+             numpy_helper.from_array(np.array([1, 2, 3], np.int64), "axes")]
+    nodes = [helper.make_node("ReduceMean", ["image", "axes"], ["m"], keepdims=0),   # (1,)
+             helper.make_node("Unsqueeze", ["m", "one"], ["score"]),                 # (1,1)
+             helper.make_node("Concat", ["box", "score", "cls"], ["dets"], axis=1)]  # (1,6)
+    inits.append(numpy_helper.from_array(np.array([1], np.int64), "one"))
+    graph = helper.make_graph(nodes, "tiny2d",
+                              [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, 64, 96])],
+                              [helper.make_tensor_value_info("dets", TensorProto.FLOAT, [1, 6])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    model.ir_version = 8
+    onnx.save(model, str(tmp_path / "d.onnx"))
+    cfg = {"input": "image", "output": "dets", "input_size": [96, 64], "classes": ["Pedestrian", "Car"],
+           "score_threshold": 0.5}
+    det = OnnxImageDetector(tmp_path / "d.onnx", cfg)
+    bright = np.full((128, 192, 3), 204, np.uint8)
+    d = det.detect(bright)
+    assert d.labels == ["Car"]
+    np.testing.assert_allclose(d.boxes, [[20.0, 40.0, 100.0, 120.0]])   # x2 scale back
+    assert d.scores[0] == pytest.approx(0.8, abs=1e-3)
+    assert len(det.detect(np.zeros((128, 192, 3), np.uint8))) == 0       # below threshold
+    with pytest.raises(ModelError, match="output 'boxes' is not a model output"):
+        OnnxImageDetector(tmp_path / "d.onnx", {**cfg, "output": "boxes"})

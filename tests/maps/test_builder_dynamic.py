@@ -55,9 +55,9 @@ def test_carving_marks_vacated_space_only():
     """A wall stays; a box that was there and left is seen through from then on."""
     occ = VoxelOccupancy(0.2)
     opts = DynamicOptions()
-    yy, zz = np.meshgrid(np.linspace(-5, 5, 200), np.linspace(-1, 2, 60))
+    yy, zz = np.meshgrid(np.linspace(-5, 5, 200), np.linspace(-1, 4, 100))
     wall = np.column_stack([np.full(yy.size, 20.0), yy.ravel(), zz.ravel()])
-    box = wall[(np.abs(wall[:, 1]) < 1) & (wall[:, 2] > 0)].copy()
+    box = wall[(np.abs(wall[:, 1]) < 1) & (wall[:, 2] > 0) & (wall[:, 2] < 1.5)].copy()
     box[:, 0] = 10.0
     T = np.eye(4)
     for f in range(12):

@@ -16,40 +16,19 @@ from v2imap.maps import _localize_kernels as K
 from v2imap.maps.localize import (LocalizationMap, LocalizeOptions, Localizer, SearchRegion,
                                   localize_scans, prepare_scan)
 from v2imap.scan import Scan
-from v2imap.sim import HDL32E, VLP16, build_scenario, simulate_scan
+from v2imap.maps.demo_localize import simulated_world
+from v2imap.sim import VLP16, simulate_scan
 
 SEED = 1
 FRAMES = 40
 
 
-def _voxel_unique(P: np.ndarray, voxel: float) -> np.ndarray:
-    k = np.unique(np.floor(P / voxel).astype(np.int64), axis=0, return_index=True)[1]
-    return P[np.sort(k)]
-
-
 @pytest.fixture(scope="module")
 def world():
-    return make_world()
-
-
-def make_world(seed: int = SEED, frames: int = FRAMES) -> dict:
-    scn = build_scenario(seed, frames)
-    rng = np.random.default_rng(7)
-    caster = scn.scene.caster()
-    T_world_map = scn.T_world_mount @ scn.roadside.T_platform_lidar
-    # static roadside map: three sweeps of the empty scene, in the roadside LiDAR frame
-    P = np.vstack([simulate_scan(caster, T_world_map, HDL32E, rng).points_xyz for _ in range(3)])
-    lmap = LocalizationMap.build(_voxel_unique(P, 0.1))
-    scans, gt = [], []
-    for st in scn.stamps_ns:
-        st = int(st)
-        T0 = scn.vehicle_T_world_lidar(st)
-        T1 = scn.vehicle_T_world_lidar(st + VLP16.period_ns)
-        scans.append(simulate_scan(scn.scene_at(st, exclude_track_ids=(0,)), T0, VLP16, rng,
-                                   stamp_ns=st, T_world_lidar_end=T1, frame_id="vehicle_lidar"))
-        gt.append(invert_T(T_world_map) @ T0)
-    return {"scn": scn, "lmap": lmap, "T_world_map": T_world_map, "scans": scans, "gt": gt,
-            "caster": caster}
+    w = simulated_world(SEED, FRAMES)
+    return {"scn": w.scenario, "lmap": LocalizationMap.build(w.map_points),
+            "T_world_map": w.T_world_map, "scans": w.scans, "gt": list(w.gt_T_map_lidar),
+            "caster": w.scenario.scene.caster()}
 
 
 def _err(T, G):
@@ -206,3 +185,21 @@ def test_given_init_pose(world):
     res = localize_scans(world["scans"][:5], world["lmap"], init_T_map_lidar=init)
     assert res.frames[0].state == "init" and res.frames[0].source == "init"
     assert _err(res.frames[4].T_map_lidar, world["gt"][4])[0] < 0.05
+
+
+def test_real_hdl32_second_scan_localizes_in_map_of_first(shared_data):
+    """Real HDL-32E pair: no initial pose; the result must be the NDT optimum of the reference
+    (koide3/ndt_omp DIRECT7, REFERENCE.md) within 10 cm and 1 degree."""
+    from v2imap.io.clouds import read_pcd
+
+    pair = shared_data / "hdl32_pair"
+    lmap = LocalizationMap.build(read_pcd(pair / "target.pcd").points_xyz)
+    res = localize_scans([read_pcd(pair / "source.pcd")], lmap)
+    f = res.frames[0]
+    assert f.state == "init" and f.source == "global"
+    ref = np.array([[0.999940395, 0.0107783535, -0.00173688447, 0.480848938],
+                    [-0.0107895471, 0.999920189, -0.0065701222, 0.11264015],
+                    [0.00166593073, 0.00658847066, 0.999976933, -0.0212911814],
+                    [0, 0, 0, 1]])
+    e, a = _err(f.T_map_lidar, ref)
+    assert e < 0.1 and a < 1.0

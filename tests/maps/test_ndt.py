@@ -10,9 +10,15 @@ from v2imap.errors import InputError, RegistrationError, UsageError
 from v2imap.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg, transform_points
 from v2imap.maps import _kernels as K
 from v2imap.maps import _reference as REF
-from v2imap.maps.ndt import (NEIGHBOR_SEARCHES, NdtMap, NdtOptions, _apply, gauss_constants,
-                             ndt_align, score_pose)
-
+from v2imap.maps.ndt import (
+    NEIGHBOR_SEARCHES,
+    NdtMap,
+    NdtOptions,
+    _apply,
+    gauss_constants,
+    ndt_align,
+    score_pose,
+)
 
 # ---------------------------------------------------------------------------------------------
 # synthetic geometry: ground, two buildings, poles, a ramp (points on surfaces, 1 cm noise)
@@ -32,7 +38,7 @@ def _box(rng, n, lo, hi):
     areas = np.array([np.linalg.norm(np.cross(u, v)) for _, u, v in faces])
     counts = rng.multinomial(n, areas / areas.sum())
     return np.vstack([_rect(rng, c, np.asarray(o, float), np.asarray(u, float), np.asarray(v, float))
-                      for (o, u, v), c in zip(faces, counts)])
+                      for (o, u, v), c in zip(faces, counts, strict=True)])
 
 
 def _pole(rng, n, x, y, r=0.15, h=4.0):
@@ -83,14 +89,13 @@ def test_gradient_and_hessian_match_finite_differences(small, search):
     m, src = small
     lvl = m.level(1.0)
     d1, d2 = gauss_constants(1.0)
-    off = K.OFFSETS[search]
     radius = 1.0 if search == "RADIUS" else 0.0
     T = T_from_xyzrpy(0.12, -0.07, 0.03, 0.01, -0.02, 0.05)
 
     def ev(Tp):
         R = np.ascontiguousarray(Tp[:3, :3])
         t = np.ascontiguousarray(Tp[:3, 3])
-        return K.score_derivatives(src, R, t, 1.0, radius, *lvl.kernel_args(), off, d1, d2)
+        return K.score_derivatives(src, R, t, 1.0, radius, *lvl.kernel_args(search), d1, d2)
 
     s0, g0, H0, _ = ev(T)
     h = 1e-6
@@ -118,13 +123,13 @@ def test_kernels_match_numpy_twin(small, search):
     radius = 1.0 if search == "RADIUS" else 0.0
     T = T_from_xyzrpy(0.3, 0.2, -0.05, 0.02, 0.01, -0.1)
     R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
-    s, g, H, nb = K.score_derivatives(src, R, t, 1.0, radius, *lvl.kernel_args(), off, d1, d2)
+    s, g, H, nb = K.score_derivatives(src, R, t, 1.0, radius, *lvl.kernel_args(search), d1, d2)
     rs, rg, rH, rnb = REF.score_derivatives_ref(src, R, t, lvl, off, radius, d1, d2)
     assert nb == rnb and nb > 0.5 * len(src)
     assert s == pytest.approx(rs, rel=1e-10)
     assert np.allclose(g, rg, rtol=1e-9, atol=1e-9 * np.abs(rg).max())
     assert np.allclose(H, rH, rtol=1e-9, atol=1e-9 * np.abs(rH).max())
-    km = K.score_metrics(src, R, t, 1.0, radius, *lvl.kernel_args(), off, d1, d2)
+    km = K.score_metrics(src, R, t, 1.0, radius, *lvl.kernel_args(search), d1, d2)
     rm = REF.score_metrics_ref(src, R, t, lvl, off, radius, d1, d2)
     assert km[2] == rm[2]
     assert np.allclose([km[0], km[1], km[3], km[4]], [rm[0], rm[1], rm[3], rm[4]], rtol=1e-10)
@@ -307,8 +312,10 @@ def test_no_overlap(small):
     m, src = small
     r = ndt_align(src + [1000.0, 0, 0], m)
     assert not r.converged
-    assert r.reason.startswith("no source point lies near a map voxel") or r.reason.startswith("no overlap")
+    assert r.reason == ("no overlap: no source point lies near a map voxel; check the initial "
+                        "guess and that both clouds show the same place")
     assert np.allclose(r.T_target_source, np.eye(4))
+    assert r.inlier_ratio == 0 and np.isnan(r.covariance).all() and r.degenerate
 
 
 def test_far_off_initial_guess_is_never_a_converged_garbage_pose(pair):

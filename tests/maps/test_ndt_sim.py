@@ -52,7 +52,7 @@ def test_vehicle_scan_to_roadside_scan(views):
                   init_T_target_source=T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05) @ T_true)
     assert r.converged, r.reason
     dt, dr = _err(T_true, r.T_target_source)
-    # measured 1-3 mm / 0.020-0.050 deg over frames: scan-to-scan NDT of a sparse VLP-16
+    # measured 1.6-4.3 mm / 0.006-0.051 deg over frames: scan-to-scan NDT of a sparse VLP-16
     # against one HDL-32E sweep keeps a sampling bias of that order (the 0.02 deg goal holds
     # for scans against the map, above), so the rotation bound here is 0.06 deg
     assert dt <= 0.005 and dr <= 0.06

@@ -82,7 +82,7 @@ def test_bag_reads_back_with_the_same_points_and_stamps(tmp_path, fmt):
     simulate(cfg, out)
     bag = bag_path(out, fmt)
     scn = build_scenario(cfg.seed, cfg.frames)
-    from v2imap.sim.recording import _rng
+    from v2imap.sim.recording import frame_rng
 
     for k, rig in enumerate(("roadside", "vehicle")):
         scans = list(read_scans(bag, TOPICS[(rig, "lidar")]))
@@ -92,7 +92,7 @@ def test_bag_reads_back_with_the_same_points_and_stamps(tmp_path, fmt):
         model = scn.rig(rig).lidar_model
         T1 = scn.T_world_lidar(rig, st + model.period_ns) if rig == "vehicle" else None
         sweep = simulate_sweep(scn.scene_at(st, exclude_track_ids=(0,) if rig == "vehicle" else ()),
-                               scn.T_world_lidar(rig, st), model, _rng(cfg.seed, 1, k), stamp_ns=st,
+                               scn.T_world_lidar(rig, st), model, frame_rng(cfg.seed, 1, k), stamp_ns=st,
                                T_world_lidar_end=T1)
         got = scans[1]
         assert got.frame_id == scn.rig(rig).lidar_frame

@@ -30,13 +30,23 @@ def score_against_truth(result_T_camera_lidar: np.ndarray, sigma: np.ndarray,
 
 def run(ctx: DemoContext) -> StageResult:
     from ..io.calibration_files import read_extrinsic_plain, read_ros_camera_info
-    from .pipeline import BoardConfig, ExtrinsicJob, IntrinsicsJob, run_extrinsic_job, run_intrinsics_job
+    from .pipeline import (
+        BoardConfig,
+        ExtrinsicJob,
+        IntrinsicsJob,
+        run_extrinsic_job,
+        run_intrinsics_job,
+    )
 
     start = time.perf_counter()
     sim_dir = ctx.artifacts.get("calib_sim_dir")
     note = ""
     if not sim_dir or not Path(sim_dir).is_dir():
-        from ..sim.calibration import CalibScenarioConfig, simulate_calibration, write_calibration_scenario
+        from ..sim.calibration import (
+            CalibScenarioConfig,
+            simulate_calibration,
+            write_calibration_scenario,
+        )
 
         sim_dir = Path(ctx.out) / "calib_sim"
         write_calibration_scenario(simulate_calibration(CalibScenarioConfig(seed=ctx.seed)), sim_dir)

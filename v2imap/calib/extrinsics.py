@@ -138,7 +138,7 @@ def camera_board_pose(camera: CameraModel, board: BoardSpec, corners_px: np.ndar
     if not ok or len(rvecs) == 0:
         raise BoardNotFound("PnP failed on the detected corners")
     best = None
-    for rv, tv in zip(rvecs, tvecs):
+    for rv, tv in zip(rvecs, tvecs, strict=False):
         rv, tv = cv2.solvePnPRefineLM(obj, norm, np.eye(3), None, rv.copy(), tv.copy())
         proj = cv2.projectPoints(obj, rv, tv, np.eye(3), None)[0].reshape(-1, 2)
         err = float(np.sqrt(np.mean(np.sum((proj - norm) ** 2, axis=1))))
@@ -449,7 +449,7 @@ def closed_form_from_planes(n_cam: np.ndarray, d_cam: np.ndarray, n_lidar: np.nd
         # centroid difference, down-weighted: the LiDAR centroid is biased by ring sampling
         w = 0.1
         A = np.vstack([A] + [w * np.eye(3)] * len(c_cam))
-        b = np.concatenate([b] + [w * (cc - R @ cl) for cc, cl in zip(c_cam, c_lidar)])
+        b = np.concatenate([b] + [w * (cc - R @ cl) for cc, cl in zip(c_cam, c_lidar, strict=False)])
     t, *_ = np.linalg.lstsq(A, b, rcond=None)
     return make_T(R, t)
 
@@ -613,8 +613,9 @@ def _levenberg_marquardt(model: _Model, loss: str, scale: float, max_iter: int =
     r, J = model._eval(x)
     w, cost = _robust_weights(r, loss, scale)
     lam = 1e-3
-    it = 0
-    for it in range(1, max_iter + 1):
+    iterations = 0
+    for _ in range(max_iter):
+        iterations += 1
         Jw = J * w[:, None]
         H = J.T @ Jw
         g = Jw.T @ r
@@ -638,7 +639,7 @@ def _levenberg_marquardt(model: _Model, loss: str, scale: float, max_iter: int =
             lam *= 4.0
         if not improved or rel < 1e-12 or np.max(np.abs(dx)) < 1e-11:
             break
-    return x, cost, it
+    return x, cost, iterations
 
 
 def _solve(prob: _Problem, views: np.ndarray, T_init: np.ndarray, loss: str, loss_scale: float,
@@ -757,9 +758,15 @@ def _degeneracy_advice(cov: np.ndarray, opts: ExtrinsicOptions, n_cam: np.ndarra
 def calibrate_extrinsic(views: list[ExtrinsicView], camera: CameraModel, board: BoardSpec,
                         options: ExtrinsicOptions = ExtrinsicOptions(), *,
                         intrinsic_rms_px: float | None = None,
+                        intrinsic_std: dict[str, float] | None = None,
+                        intrinsic_samples: int = 12,
                         lidar_frame: str = "lidar") -> ExtrinsicResult:
     """Solve ``T_camera_lidar`` from image + scan pairs. Views whose board is missing in the
-    image or the scan are listed in ``skipped`` with the reason; the rest are used."""
+    image or the scan are listed in ``skipped`` with the reason; the rest are used.
+
+    ``intrinsic_std`` (σ of fx, fy, cx, cy from the intrinsic calibration) is propagated into
+    the reported σ by re-solving with intrinsics drawn from it: a focal length 0.1 % off
+    scales every board distance by 0.1 %, which no amount of LiDAR data reveals."""
     skipped: list[dict] = []
     cams: list[CameraBoard] = []
     lids: list[LidarBoard] = []
@@ -840,9 +847,15 @@ def calibrate_extrinsic(views: list[ExtrinsicView], camera: CameraModel, board: 
             boot.append(np.concatenate([Tb[:3, 3] - T[:3, 3], Rotation.from_matrix(dR).as_rotvec()]))
     sigma_boot = np.std(np.array(boot), axis=0, ddof=1) if len(boot) >= 5 else np.full(6, np.nan)
     sigma = np.fmax(sigma_jac, np.nan_to_num(sigma_boot, nan=0.0))
+    sigma_geom = sigma.copy()
+    sigma_intr = np.zeros(6)
+    if intrinsic_std and intrinsic_samples > 1:
+        sigma_intr = _intrinsic_spread(views, names, camera, board, lids, prob, T, intrinsic_std,
+                                       intrinsic_samples, options)
+        sigma = np.sqrt(sigma**2 + sigma_intr**2)
     # per-view figures with the full solution
     table = []
-    edge_px_all, p2p_all = [], []
+    edge_px_all, p2p_all, edge_sd = [], [], []
     T_boards = {}
     for k, name in enumerate(names):
         cb, lb = cams[k], lids[k]
@@ -853,6 +866,11 @@ def calibrate_extrinsic(views: list[ExtrinsicView], camera: CameraModel, board: 
         p2p = (p_c - Tb[:3, 3]) @ Tb[:3, 2]
         edge_px_all.append(e_px)
         p2p_all.append(p2p)
+        if len(lb.edge_points):
+            e_c = lb.edge_points @ T[:3, :3].T + T[:3, 3]
+            loc = (e_c - Tb[:3, 3]) @ Tb[:3, :3]
+            edge_sd.append(_signed_rect_distance(loc[:, :2], board.plate_centre()[:2],
+                                                 np.array(board.plate_size) / 2))
         table.append({
             "view": name, "status": "used", "rings": lb.n_rings, "points": len(lb.points),
             "range_m": lb.range, "plane_rms_mm": lb.plane_rms * 1000,
@@ -879,9 +897,23 @@ def calibrate_extrinsic(views: list[ExtrinsicView], camera: CameraModel, board: 
             held.append((val, table[k]["held_out_point_to_plane_mm"]))
     for s in skipped:
         table.append({"view": s["view"], "status": "skipped", "reason": s["reason"]})
-    warnings = _degeneracy_advice(np.diag(sigma**2) if cov is None else
-                                  _inflate(cov, sigma), options, n_c)
+    warnings = _degeneracy_advice(np.diag(sigma_geom**2) if cov is None else
+                                  _inflate(cov, sigma_geom), options, n_c)
+    if np.max(sigma_intr[:3]) > options.sigma_warn_m or \
+            np.degrees(np.max(sigma_intr[3:])) > options.sigma_warn_deg:
+        warnings.append(f"the intrinsics' own uncertainty moves the result by σ "
+                        f"{np.max(sigma_intr[:3]) * 100:.1f} cm / {np.degrees(np.max(sigma_intr[3:])):.2f}°: "
+                        "calibrate the intrinsics with more close views that fill the image "
+                        "(its corners too)")
     e_all = np.concatenate(edge_px_all) if edge_px_all else np.zeros(0)
+    # LiDAR edges consistently inside (or outside) the plate outline: the plate size is wrong
+    sd_all = np.concatenate(edge_sd) if edge_sd else np.zeros(0)
+    edge_offset = float(np.median(sd_all)) if len(sd_all) else float("nan")
+    if len(sd_all) >= 8 and abs(edge_offset) > 0.015:
+        side = "inside" if edge_offset < 0 else "outside"
+        warnings.append(f"the LiDAR board edges lie {abs(edge_offset) * 100:.1f} cm {side} the plate "
+                        f"outline (median over {len(sd_all)} edge points): check --board-size "
+                        f"({board.plate_size[0]:.3f}x{board.plate_size[1]:.3f} m now) and --board-offset")
     p_all = np.concatenate(p2p_all)
     summary = {
         "views_used": len(names), "views_skipped": len(skipped),
@@ -890,9 +922,11 @@ def calibrate_extrinsic(views: list[ExtrinsicView], camera: CameraModel, board: 
         "held_out_reprojection_px": float(np.nanmean([h[0] for h in held])) if held else float("nan"),
         "held_out_point_to_plane_mm": float(np.nanmean([h[1] for h in held])) if held else float("nan"),
         "point_to_plane_rms_mm": float(np.sqrt(np.mean(p_all**2))) * 1000,
+        "edge_offset_mm": edge_offset * 1000,
         "sigma_t_m": sigma[:3], "sigma_r_deg": np.degrees(sigma[3:]),
         "sigma_jacobian_t_m": sigma_jac[:3], "sigma_jacobian_r_deg": np.degrees(sigma_jac[3:]),
         "sigma_bootstrap_t_m": sigma_boot[:3], "sigma_bootstrap_r_deg": np.degrees(sigma_boot[3:]),
+        "sigma_intrinsics_t_m": sigma_intr[:3], "sigma_intrinsics_r_deg": np.degrees(sigma_intr[3:]),
         "bootstrap_samples": len(boot),
         "noise_corner_px": sigma_px, "noise_range_m": sigma_range,
         "closed_form_delta_deg": float(np.degrees(np.linalg.norm(
@@ -905,7 +939,38 @@ def calibrate_extrinsic(views: list[ExtrinsicView], camera: CameraModel, board: 
     ext = Extrinsic(T, camera.frame_id, lidar_frame, sigma,
                     {"sigma_units": "tx ty tz [m], rx ry rz [rad] about camera axes"})
     return ExtrinsicResult(ext, T0, table, summary, warnings, names, skipped,
-                           dict(zip(names, lids)), dict(zip(names, cams)), T_boards)
+                           dict(zip(names, lids, strict=False)), dict(zip(names, cams, strict=False)), T_boards)
+
+
+def _intrinsic_spread(views: list[ExtrinsicView], names: list[str], camera: CameraModel,
+                      board: BoardSpec, lids: list[LidarBoard], prob: _Problem, T: np.ndarray,
+                      std: dict[str, float], samples: int, options: ExtrinsicOptions) -> np.ndarray:
+    """σ of T_camera_lidar caused by the intrinsics' own uncertainty (Monte Carlo, seeded)."""
+    from dataclasses import replace
+
+    by_name = {v.name: v for v in views}
+    rng = np.random.default_rng(options.seed + 2)
+    deltas = []
+    for _ in range(samples):
+        K = camera.K.copy()
+        K[0, 0] += rng.normal(0, std.get("fx", 0.0))
+        K[1, 1] += rng.normal(0, std.get("fy", 0.0))
+        K[0, 2] += rng.normal(0, std.get("cx", 0.0))
+        K[1, 2] += rng.normal(0, std.get("cy", 0.0))
+        cam = replace(camera, K=K)
+        try:
+            cams = [camera_board_pose(cam, board, by_name[n].corners_px, by_name[n].corner_ids)
+                    for n in names]
+        except BoardNotFound:
+            continue
+        p = replace(prob, cams=cams, fx=float(K[0, 0]))
+        Ts, _, _, _ = _solve(p, np.arange(len(names)), T, options.loss, options.loss_scale,
+                             joint=False)
+        deltas.append(np.concatenate([Ts[:3, 3] - T[:3, 3],
+                                      Rotation.from_matrix(Ts[:3, :3] @ T[:3, :3].T).as_rotvec()]))
+    if len(deltas) < 3:
+        return np.zeros(6)
+    return np.std(np.array(deltas), axis=0, ddof=1)
 
 
 def _inflate(cov: np.ndarray, sigma: np.ndarray) -> np.ndarray:

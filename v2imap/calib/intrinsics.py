@@ -221,7 +221,7 @@ def calibrate_intrinsics(image_points: list[np.ndarray], object_points: list[np.
             rvecs[i], tvecs[i] = r, t
             e = reprojection_errors(camera, object_points[i], image_points[i], r, t)
             per_view[i] = float(np.sqrt(np.mean(e**2)))
-    std_d = {n: float(s) for n, s in zip(_PARAM_NAMES[options.model], std)}
+    std_d = {n: float(s) for n, s in zip(_PARAM_NAMES[options.model], std, strict=False)}
     return IntrinsicsResult(camera, rms, names, per_view, used, rejected, std_d, rvecs, tvecs,
                             iterations)
 

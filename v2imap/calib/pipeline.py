@@ -10,17 +10,23 @@ import logging
 import os
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import CalibrationError, InputError, UsageError
-from .board import BoardSpec, coverage_grid, detect_board, find_duplicates, parse_board, view_quality
+from .board import (
+    BoardSpec,
+    coverage_grid,
+    detect_board,
+    find_duplicates,
+    parse_board,
+    view_quality,
+)
 from .extrinsics import ExtrinsicOptions, ExtrinsicResult, ExtrinsicView, calibrate_extrinsic
-from .intrinsics import IntrinsicsOptions, IntrinsicsResult, calibrate_intrinsics
-from .model import CameraModel
+from .intrinsics import IntrinsicsOptions, calibrate_intrinsics
 
 __all__ = ["BoardConfig", "IntrinsicsJob", "ExtrinsicJob", "ConvertJob", "run_intrinsics_job",
            "run_extrinsic_job", "run_convert_job", "load_pairs_dir", "pair_by_stamp",
@@ -383,9 +389,17 @@ def run_extrinsic_job(job: ExtrinsicJob, *, progress: Progress = _noop_progress)
 
     from .. import __version__
     from ..io.atomic import prepare_output_dir, write_bytes, write_json, write_yaml
-    from ..io.calibration_files import (read_autoware, read_camera, write_autoware,
-                                        write_extrinsic_plain, write_kitti, write_opencalib,
-                                        write_ros_camera_info, detect_format, parse_opencv_yaml)
+    from ..io.calibration_files import (
+        detect_format,
+        parse_opencv_yaml,
+        read_autoware,
+        read_camera,
+        write_autoware,
+        write_extrinsic_plain,
+        write_kitti,
+        write_opencalib,
+        write_ros_camera_info,
+    )
     from .report import draw_lidar_overlay, extrinsic_report
 
     t0 = time.perf_counter()
@@ -394,21 +408,27 @@ def run_extrinsic_job(job: ExtrinsicJob, *, progress: Progress = _noop_progress)
     board = job.board.spec()
     camera = read_camera(job.camera)
     intrinsic_rms = job.intrinsic_rms
+    intrinsic_std = None
+    fmt = detect_format(job.camera)
     if intrinsic_rms is None:
-        fmt = detect_format(job.camera)
         if fmt == "autoware":
             intrinsic_rms = read_autoware(job.camera)[2].get("ReprojectionError")
         elif fmt == "opencv":
             intrinsic_rms = parse_opencv_yaml(Path(job.camera).read_text()).get("avg_reprojection_error")
-        else:
-            rep = Path(job.camera).parent / "report.json"    # beside a v2imap intrinsics output
-            if rep.exists():
-                import json
+    # beside a v2imap intrinsics output: its report has the RMS and every parameter's σ
+    rep = Path(job.camera).parent / "report.json"
+    if rep.exists():
+        import json
 
-                try:
-                    intrinsic_rms = json.loads(rep.read_text()).get("rms_px")
-                except (ValueError, OSError):
-                    intrinsic_rms = None
+        try:
+            doc = json.loads(rep.read_text())
+            if intrinsic_rms is None:
+                intrinsic_rms = doc.get("rms_px")
+            std = doc.get("std") or {}
+            if all(isinstance(std.get(k), (int, float)) for k in ("fx", "fy", "cx", "cy")):
+                intrinsic_std = {k: float(std[k]) for k in ("fx", "fy", "cx", "cy")}
+        except (ValueError, OSError, AttributeError):
+            pass
     inputs = [p for p in (job.pairs, job.bag, job.camera) if p]
     out = prepare_output_dir(job.output, force=job.force, inputs=inputs)
     if job.bag:
@@ -422,7 +442,8 @@ def run_extrinsic_job(job: ExtrinsicJob, *, progress: Progress = _noop_progress)
     opts = ExtrinsicOptions(min_rings=job.min_rings, bootstrap=job.bootstrap,
                             max_range=job.max_range, seed=job.seed)
     res: ExtrinsicResult = calibrate_extrinsic(views, camera, board, opts,
-                                               intrinsic_rms_px=intrinsic_rms)
+                                               intrinsic_rms_px=intrinsic_rms,
+                                               intrinsic_std=intrinsic_std)
     T = res.T_camera_lidar
     rms_for_autoware = float(intrinsic_rms) if intrinsic_rms is not None else 0.0
     s = res.summary
@@ -472,10 +493,16 @@ def run_extrinsic_job(job: ExtrinsicJob, *, progress: Progress = _noop_progress)
 
 def run_convert_job(job: ConvertJob) -> dict[str, Any]:
     """``v2imap calibrate convert``: any supported file into another convention."""
-    from ..io.calibration_files import (FORMATS, detect_format, read_camera, read_extrinsic,
-                                        write_camera, write_extrinsic)
-    from ..io.atomic import check_not_input
     from ..errors import FormatError, OutputExistsError
+    from ..io.atomic import check_not_input
+    from ..io.calibration_files import (
+        FORMATS,
+        detect_format,
+        read_camera,
+        read_extrinsic,
+        write_camera,
+        write_extrinsic,
+    )
 
     if job.to not in FORMATS:
         raise UsageError(f"--to must be one of {', '.join(FORMATS)}, got {job.to!r}")

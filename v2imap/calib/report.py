@@ -127,7 +127,7 @@ def draw_corner_overlay(image: np.ndarray, corners: np.ndarray, camera: CameraMo
             proj, _ = _cv.projectPoints(np.asarray(obj, float), np.asarray(rvec, float),
                                         np.asarray(tvec, float), camera.K, camera.dist)
         proj = proj.reshape(-1, 2)
-        for p, q in zip(c, proj):
+        for p, q in zip(c, proj, strict=False):
             end = p + gain * (q - p)
             cv2.line(out, (int(round(p[0])), int(round(p[1]))), (int(round(end[0])), int(round(end[1]))),
                      (0, 0, 255), scale, cv2.LINE_AA)
@@ -167,7 +167,7 @@ def draw_lidar_overlay(image: np.ndarray, camera: CameraModel, T_camera_lidar: n
         colours = cv2.applyColorMap((255 * (1 - t)).astype(np.uint8).reshape(-1, 1),
                                     cv2.COLORMAP_TURBO).reshape(-1, 3)
         order = np.argsort(-depth)      # near points drawn last, on top
-        for (u, v), col in zip(uv[order].astype(int), colours[order]):
+        for (u, v), col in zip(uv[order].astype(int), colours[order], strict=False):
             cv2.circle(out, (int(u), int(v)), scale, tuple(int(c) for c in col), -1)
     if board_outline_camera is not None:
         ring = np.vstack([board_outline_camera, board_outline_camera[:1]])

@@ -75,8 +75,8 @@ def command() -> None:
 
     \b
     v2imap calibrate intrinsics IMAGES... --board 9x6 --square 0.025 -o intr/
-    v2imap calibrate extrinsic --pairs DIR --camera intr/camera_info.yaml --board 9x7 --square 0.15 -o ext/
-    v2imap calibrate convert ext/autoware.yaml --to kitti -o calib.txt --camera intr/camera_info.yaml
+    v2imap calibrate extrinsic --pairs DIR --camera intr/camera_info.yaml --board 9x7 --square 0.15 --board-size 1.65x1.35 -o ext/
+    v2imap calibrate convert ext/autoware.yaml --to kitti -o calib.txt
     """
 
 
@@ -118,7 +118,7 @@ def intrinsics_cmd(images, bag, topic, board, square, charuco, marker, dictionar
         summary = run_intrinsics_job(job, progress=factory)
     res = summary["_result"]
     rows = [[n, "used" if u else "rejected", float(e)] for n, u, e in
-            zip(res.view_names, res.used, res.per_view_rms)]
+            zip(res.view_names, res.used, res.per_view_rms, strict=False)]
     print_table("views", ["view", "status", "RMS px"], rows)
     for v in summary["views_skipped"]:
         click.echo(f"skipped {v}")

@@ -33,12 +33,19 @@ __all__ = ["command"]
 @click.option("--ground-only", is_flag=True,
               help="background: use the map for the ground only, subtract nothing (a vehicle in a "
                    "roadside-built map sees faces the map never saw).")
+@click.option("--camera-2d", type=click.Path(), default=None,
+              help="Camera fusion: folder of 2D detections as KITTI label files <frame>.txt.")
+@click.option("--camera", type=click.Path(), default=None,
+              help="Camera fusion: intrinsics (ROS camera_info, OpenCV, KITTI calib, ...).")
+@click.option("--extrinsic", type=click.Path(), default=None,
+              help="Camera fusion: T_camera_lidar (any calibration file v2imap reads).")
 @click.option("--max-frames", type=int, default=None, help="Stop after N scans.")
 @output_option(help="Output detection folder (labels/, frames.csv, summary.json).")
 @force_option
 def command(input_path: str, detector: str, map_dir: str | None, poses: str | None,
             model: str | None, model_config: str | None, topic: str | None, calib: str | None,
-            box_frame: str, no_deskew: bool, ground_only: bool, max_frames: int | None,
+            box_frame: str, no_deskew: bool, ground_only: bool, camera_2d: str | None,
+            camera: str | None, extrinsic: str | None, max_frames: int | None,
             output: str, force: bool) -> None:
     """Detect cars, vans, trucks, pedestrians and cyclists in every scan of INPUT (a bag, an
     extract folder, or scan files) and write KITTI label files per frame."""
@@ -48,7 +55,8 @@ def command(input_path: str, detector: str, map_dir: str | None, poses: str | No
     config = DetectConfig(input=input_path, output=output, detector=detector, map_dir=map_dir,
                           poses=poses, model=model, model_config=model_config, topic=topic,
                           calib=calib, box_frame=box_frame, deskew=not no_deskew,
-                          max_frames=max_frames, force=force,
+                          max_frames=max_frames, force=force, camera_2d=camera_2d,
+                          camera=camera, extrinsic=extrinsic,
                           options={"subtract_map": False} if ground_only else {})
     outcome = run_detect(config, progress=progress)
     s = outcome.summary

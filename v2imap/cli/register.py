@@ -60,13 +60,19 @@ def _read_matrix(path: str):
 @click.option("--max-iterations", type=int, default=30, show_default=True,
               help="Newton iterations per resolution.")
 @click.option("--threads", type=int, default=None, help="numba threads (default: all cores).")
+@click.option("--min-nvtl-ratio", type=float, default=0.25, show_default=True,
+              help="Plausibility floor: NVTL / its maximum (calibrated at 1 m; lower it for "
+                   "finer resolutions on sparse scans).")
+@click.option("--min-fit-ratio", type=float, default=0.6, show_default=True,
+              help="Plausibility floor: fraction of matched points that fit their voxel.")
 @click.option("-o", "--output", default=None, type=click.Path(), help="Result JSON file.")
 @click.option("--aligned", default=None, type=click.Path(),
               help="Write the source cloud moved into the target frame (PCD/PLY/...).")
 @force_option
 def command(source: str, target: str, init_text: str | None, init_matrix: str | None,
             voxel: float, resolution: float, coarse: str, neighbors: str, max_iterations: int,
-            threads: int | None, output: str | None, aligned: str | None, force: bool) -> None:
+            threads: int | None, min_nvtl_ratio: float, min_fit_ratio: float,
+            output: str | None, aligned: str | None, force: bool) -> None:
     """Align SOURCE to TARGET with NDT and print T_target_source (maps SOURCE points into the
     TARGET frame), convergence, health figures and timings.
 
@@ -98,7 +104,8 @@ def command(source: str, target: str, init_text: str | None, init_matrix: str | 
         T0 = _read_matrix(init_matrix)
     options = NdtOptions(resolution=resolution, coarse_to_fine=coarse_levels,
                          neighbor_search=neighbors.upper(), max_iterations=max_iterations,
-                         num_threads=threads)
+                         num_threads=threads, min_nvtl_ratio=min_nvtl_ratio,
+                         min_fit_ratio=min_fit_ratio)
     config = RegisterConfig(voxel=voxel if voxel and voxel > 0 else None,
                             init_T_target_source=tuple(map(tuple, T0)), options=options)
     src_scan = read_cloud(source)

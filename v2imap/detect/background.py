@@ -50,6 +50,7 @@ __all__ = [
     "classify_size",
     "detect_background",
     "level_transform",
+    "fit_ground_plane",
     "deskew_points",
     "detect_without_map",
 ]
@@ -69,7 +70,7 @@ class ClassPrior:
 CLASS_PRIORS: dict[str, ClassPrior] = {
     "Car": ClassPrior(4.4, 1.85, 1.5),
     "Van": ClassPrior(5.2, 2.0, 2.2),
-    "Truck": ClassPrior(8.0, 2.5, 3.2),
+    "Truck": ClassPrior(8.7, 2.5, 3.3),
     "Pedestrian": ClassPrior(0.6, 0.6, 1.75),
     "Cyclist": ClassPrior(1.8, 0.6, 1.7),
 }
@@ -95,8 +96,9 @@ class BackgroundOptions:
     heading_step_deg: float = 1.0    # L-shape search step
     complete_partial: bool = True    # grow partly seen boxes to the class prior
     free_space: bool = True          # choose among completions by the ground the scan saw
-    subtract_map: bool = True        # False: the map gives the ground only (a sensor that sees
-                                     # faces the map never saw: the vehicle in a roadside map)
+    subtract_map: bool = True        # False: the map gives the ground only; all non-ground
+                                     # points are clustered together (a sensor that sees faces
+                                     # the map never saw: the vehicle in a roadside map)
     static_objects: bool = True      # also report vehicle-shaped clusters of static points
     static_score_scale: float = 0.6
     score_points: float = 15.0       # score = n / (n + score_points)
@@ -155,7 +157,8 @@ class GroundGrid:
     @classmethod
     def from_points(cls, points_xyz: np.ndarray, cell: float, erosion_cells: int = 2,
                     margin: float = 5.0, coarse_cells: int = 5,
-                    level_tolerance: float = 0.3) -> GroundGrid:
+                    level_tolerance: float = 0.3, plane: np.ndarray | None = None,
+                    plane_tolerance: float = 0.7) -> GroundGrid:
         from scipy import ndimage
 
         pts = np.asarray(points_xyz, dtype=np.float64)
@@ -173,6 +176,13 @@ class GroundGrid:
         # points in a coarse cell around it, where ground returns are the majority.
         level = _coarse_level(pts, lo, cell, shape, coarse_cells)
         grid[grid > level + level_tolerance] = np.inf
+        if plane is not None:
+            # far cells where only objects were hit (a car at 50 m gives one ring, no ground):
+            # the ground cannot be far above the intersection's ground plane
+            gx = lo[0] + (np.arange(shape[1]) + 0.5) * cell
+            gy = lo[1] + (np.arange(shape[0]) + 0.5) * cell
+            pz = plane[0] * gx[None, :] + plane[1] * gy[:, None] + plane[2]
+            grid[grid > pz + plane_tolerance] = np.inf
         valid = np.isfinite(grid)
         # Cells seen only from above an object (a car roof, a canopy) have no ground point:
         # the minimum over a neighbourhood gives them the height of the road beside them.
@@ -193,12 +203,9 @@ class GroundGrid:
         return self.heights[iy, ix]
 
 
-def level_transform(points_xyz: np.ndarray, cell: float = 2.0, iterations: int = 4) -> np.ndarray:
-    """``T_level_map``: the rotation (about the origin) that makes the map's ground plane
-    horizontal. The plane is fitted to the lowest point of every BEV cell, re-weighted so that
-    walls and car roofs drop out; a map that is level already gives (nearly) the identity."""
-    from scipy.spatial.transform import Rotation
-
+def fit_ground_plane(points_xyz: np.ndarray, cell: float = 2.0, iterations: int = 4) -> np.ndarray:
+    """``(a, b, c)`` of the ground plane ``z = a x + b y + c``, fitted to the lowest point of
+    every BEV cell and re-weighted so that walls and car roofs drop out."""
     pts = np.asarray(points_xyz, dtype=np.float64)
     c = np.floor(pts[:, :2] / cell).astype(np.int64)
     key = c[:, 0] * (1 << 32) + c[:, 1]
@@ -206,7 +213,7 @@ def level_transform(points_xyz: np.ndarray, cell: float = 2.0, iterations: int =
     first = order[np.r_[True, np.diff(key[order]) != 0]]
     low = pts[first]
     if len(low) < 10:
-        return np.eye(4)
+        return np.array([0.0, 0.0, float(np.min(pts[:, 2])) if len(pts) else 0.0])
     w = np.ones(len(low))
     coef = np.zeros(3)
     for _ in range(iterations):
@@ -215,6 +222,15 @@ def level_transform(points_xyz: np.ndarray, cell: float = 2.0, iterations: int =
         r = low[:, 2] - A @ coef
         s = 1.4826 * np.median(np.abs(r[w > 0] - np.median(r[w > 0]))) + 1e-3
         w = (np.abs(r) < max(3 * s, 0.1)).astype(float)
+    return coef
+
+
+def level_transform(points_xyz: np.ndarray, cell: float = 2.0, iterations: int = 4) -> np.ndarray:
+    """``T_level_map``: the rotation (about the origin) that makes the map's ground plane
+    (:func:`fit_ground_plane`) horizontal; a level map gives (nearly) the identity."""
+    from scipy.spatial.transform import Rotation
+
+    coef = fit_ground_plane(points_xyz, cell, iterations)
     n = np.array([-coef[0], -coef[1], 1.0])
     n /= np.linalg.norm(n)
     z = np.array([0.0, 0.0, 1.0])
@@ -282,7 +298,8 @@ class BackgroundModel:
         origin = np.floor(pts.min(axis=0))
         keys = np.unique(voxel_keys(pts, origin, options.map_voxel))
         ground = GroundGrid.from_points(_ground_candidates(pts, options), options.ground_cell,
-                                        options.ground_erosion_cells)
+                                        options.ground_erosion_cells,
+                                        plane=fit_ground_plane(pts))
         tilt = float(np.degrees(np.arccos(np.clip(T_level_map[2, 2], -1.0, 1.0))))
         return cls(origin, options.map_voxel, keys, ground, True,
                    {"map_points": len(pts), "voxels": len(keys), "map_tilt_deg": round(tilt, 3),
@@ -462,7 +479,7 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
         # the roof was not seen (far, or hidden behind another vehicle): the prior height
         # is a better guess than the highest visible point
         height = CLASS_PRIORS["Car"].height
-    if options.complete_partial and label in ("Car", "Van"):
+    if options.complete_partial and label in ("Car", "Van", "Truck"):
         prior = CLASS_PRIORS[label]
         front_view = ext1 < prior.width + 0.35 and ext2 < 1.0
         # Candidate completions: both headings where the visible extents fit the class, and
@@ -477,7 +494,7 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
                 a1, b1, a2, b2 = min2, max2, -max1, -min1
             else:
                 t, a1, b1, a2, b2 = theta, min1, max1, min2, max2
-            if (b1 - a1) > prior.length + 0.4 or (b2 - a2) > prior.width + 0.4:
+            if (b1 - a1) > prior.length + (3.0 if label == "Truck" else 0.4) or (b2 - a2) > prior.width + 0.4:
                 continue
             f1 = np.array([np.cos(t), np.sin(t)])
             f2 = np.array([-np.sin(t), np.cos(t)])
@@ -494,13 +511,11 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
                     cands.append((penalty, t, g1, g2, f1, f2))
         if cands:
             if free is not None and len(cands) > 1:
-                own = free.cell_keys(pts[:, :2])
                 scored = []
                 for c in cands:
                     penalty, t, g1, g2, f1, f2 = c
                     centre = f1 * (g1[0] + g1[1]) / 2 + f2 * (g2[0] + g2[1]) / 2
-                    scored.append((free.fraction(centre, t, g1[1] - g1[0], g2[1] - g2[0],
-                                                 own_keys=own) + penalty, c))
+                    scored.append((free.fraction(centre, t, g1[1] - g1[0], g2[1] - g2[0]) + penalty, c))
                 best = min(scored, key=lambda sc: sc[0])[1]
             else:
                 best = min(cands, key=lambda c: c[0])
@@ -527,9 +542,11 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
 
 
 def _static_vehicle(box: Box3D) -> bool:
-    """A cluster of map points reported as a parked vehicle: car or van, with visible
+    """A cluster of map points reported as a parked vehicle: car, van or truck, with visible
     extents no larger than the class allows (street furniture is rarely that shape)."""
-    if box.label not in ("Car", "Van"):
+    if box.label not in ("Car", "Van", "Truck"):
+        return False
+    if box.label == "Truck" and box.size_lwh[2] > 4.0:
         return False
     length, width = box.extra["visible_lw"]
     lmax, wmax = _MAX_VISIBLE[box.label]
@@ -545,7 +562,8 @@ def _inside(box: Box3D, pts_xy: np.ndarray, margin: float) -> np.ndarray:
 
 
 def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
-                   options: BackgroundOptions, free: _FreeSpace | None = None) -> list[Box3D]:
+                   options: BackgroundOptions, free: _FreeSpace | None = None,
+                   background: np.ndarray | None = None) -> list[Box3D]:
     """Cluster points, fit a box per cluster, and merge fragments into the box they lie in.
 
     A sparse sensor seen from above splits a car's roof into ring fragments more than a
@@ -586,7 +604,10 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
         box = _box_from_cluster(cp, float(np.median(ground[idx])), sensor_xy, options, free)
         if box is not None:
             accepted.append([idx, box])
-    return [acc[1] for acc in accepted]
+    if background is None:
+        return [acc[1] for acc in accepted]
+    return [replace(b, extra={**b.extra, "background_fraction": float(np.mean(background[idx]))})
+            for idx, b in accepted]
 
 
 _MAX_VISIBLE = {"Car": (5.3, 2.15), "Van": (6.0, 2.4), "Truck": (14.0, 2.8)}
@@ -612,30 +633,18 @@ def _flip(lo: float, hi: float, target: float, chosen: tuple[float, float]) -> t
 
 
 class _FreeSpace:
-    """Evidence against a candidate box: BEV cells where the scan hit the ground (space the
-    sensor saw to be empty) and cells of other objects' points (two objects do not overlap)."""
+    """BEV cells where the scan hit the ground: space the sensor saw to be empty."""
 
-    def __init__(self, ground_xy: np.ndarray, objects_xy: np.ndarray | None = None,
-                 cell: float = 0.25):
+    def __init__(self, ground_xy: np.ndarray, cell: float = 0.25):
         self.cell = cell
-        self.keys = self.cell_keys(ground_xy)
-        self.object_keys = self.cell_keys(objects_xy) if objects_xy is not None else np.zeros(0, np.int64)
-
-    def cell_keys(self, xy: np.ndarray) -> np.ndarray:
-        idx = np.floor(np.asarray(xy, dtype=np.float64).reshape(-1, 2) / self.cell).astype(np.int64)
-        return np.unique(idx[:, 0] * (1 << 32) + idx[:, 1])
-
-    @staticmethod
-    def _member(keys: np.ndarray, k: np.ndarray) -> np.ndarray:
-        if len(keys) == 0:
-            return np.zeros(len(k), dtype=bool)
-        pos = np.minimum(np.searchsorted(keys, k), len(keys) - 1)
-        return keys[pos] == k
+        idx = np.floor(np.asarray(ground_xy, dtype=np.float64).reshape(-1, 2) / cell).astype(np.int64)
+        self.keys = np.unique(idx[:, 0] * (1 << 32) + idx[:, 1])
 
     def fraction(self, centre_xy: np.ndarray, yaw: float, length: float, width: float,
-                 margin: float = 0.3, own_keys: np.ndarray | None = None) -> float:
-        """Fraction of the box interior (shrunk by ``margin``) on seen ground, plus the
-        fraction on cells of points that are not the object's own."""
+                 margin: float = 0.3) -> float:
+        """Fraction of the box interior (shrunk by ``margin``) on seen ground cells."""
+        if len(self.keys) == 0:
+            return 0.0
         u = np.arange(-length / 2 + margin, length / 2 - margin + 1e-9, self.cell)
         v = np.arange(-width / 2 + margin, width / 2 - margin + 1e-9, self.cell)
         if len(u) == 0 or len(v) == 0:
@@ -645,11 +654,8 @@ class _FreeSpace:
         x = centre_xy[0] + c * uu.ravel() - s * vv.ravel()
         y = centre_xy[1] + s * uu.ravel() + c * vv.ravel()
         k = np.floor(x / self.cell).astype(np.int64) * (1 << 32) + np.floor(y / self.cell).astype(np.int64)
-        seen_free = self._member(self.keys, k)
-        other = self._member(self.object_keys, k)
-        if own_keys is not None and len(own_keys):
-            other &= ~self._member(own_keys, k)
-        return float(np.mean(seen_free) + 0.5 * np.mean(other))
+        pos = np.minimum(np.searchsorted(self.keys, k), len(self.keys) - 1)
+        return float(np.mean(self.keys[pos] == k))
 
 
 def _grow(lo: float, hi: float, target: float, sensor: float, proj: np.ndarray | None = None,
@@ -740,20 +746,27 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
             pos = np.minimum(np.searchsorted(tall_keys, k), len(tall_keys) - 1)
             keep &= tall_keys[pos] != k
     pm, ground, ground_xy = pm[keep], ground[keep], pm[rel <= options.ground_clearance, :2]
-    free = _FreeSpace(ground_xy, pm[:, :2]) if options.free_space else None
-    bg = (model.is_background(pm, options) if options.subtract_map
-          else np.zeros(len(pm), dtype=bool))
+    free = _FreeSpace(ground_xy) if options.free_space else None
+    bg = model.is_background(pm, options)
     sensor_xy = T_level_sensor[:2, 3]
     boxes: list[Box3D] = []
-    groups = [(~bg, 1.0, False)]
-    if options.static_objects and model.has_map:
-        groups.append((bg, options.static_score_scale, True))
-    for mask, scale, static in groups:
-        for box in _cluster_boxes(pm[mask], ground[mask], sensor_xy, options, free):
-            if static and not _static_vehicle(box):
-                continue  # static poles, bushes, kiosks: only clear car/van shapes are trusted
-            boxes.append(replace(box, score=box.score * scale, frame_id="map",
-                                 extra={**box.extra, "static": static}))
+    if options.subtract_map or not model.has_map:
+        groups = [(~bg, False)]
+        if options.static_objects and model.has_map:
+            groups.append((bg, True))
+        found = [(box, static) for mask, static in groups
+                 for box in _cluster_boxes(pm[mask], ground[mask], sensor_xy, options, free)]
+    else:
+        # one clustering of everything, the class shape rules alone decide (measured: any
+        # use of the map's occupancy here loses the parked cars whose faces the map lacks);
+        # the fraction of map points is kept in ``extra["background_fraction"]``
+        found = [(box, False) for box in _cluster_boxes(pm, ground, sensor_xy, options, free, bg)]
+    for box, static in found:
+        if static and not _static_vehicle(box):
+            continue  # static poles, bushes, kiosks: only clear car/van shapes are trusted
+        scale = options.static_score_scale if static else 1.0
+        boxes.append(replace(box, score=box.score * scale, frame_id="map",
+                             extra={**box.extra, "static": static}))
     if options.output_frame == "sensor":
         T_sensor_level = invert_T(T_level_sensor)
         boxes = [b.transformed(T_sensor_level, frame_id) for b in boxes]

@@ -41,6 +41,9 @@ class DetectConfig:
     deskew: bool = True                   # background with poses: per-point motion correction
     max_frames: int | None = None
     threads: int = 2
+    camera_2d: str | None = None          # folder of 2D label files <frame>.txt (camera fusion)
+    camera: str | None = None             # camera intrinsics file (ROS / OpenCV / KITTI / ...)
+    extrinsic: str | None = None          # T_camera_lidar file
     force: bool = False
     options: dict = field(default_factory=dict)   # BackgroundOptions overrides
 
@@ -142,7 +145,8 @@ def run_detect(config: DetectConfig, *, progress: Callable | None = None) -> Det
     if config.detector not in ("background", "onnx", "results"):
         raise UsageError(f"--detector must be background, onnx or results, not {config.detector!r}")
     inputs = [config.input] + [x for x in (config.map_dir, config.poses, config.model,
-                                           config.model_config, config.calib) if x]
+                                           config.model_config, config.calib, config.camera_2d,
+                                           config.camera, config.extrinsic) if x]
     t0 = time.perf_counter()
     meta: dict = {"detector": config.detector}
     # the detector (model checks, map) before the output folder: a bad model loses nothing
@@ -175,6 +179,13 @@ def run_detect(config: DetectConfig, *, progress: Callable | None = None) -> Det
         meta["frame_id"] = frames[0].frame_id
         meta.setdefault("box_frame", config.box_frame)
     names = names or [frame_name(i) for i in range(len(frames))]
+    if config.camera_2d:
+        # keep the LiDAR-only boxes beside the camera-fused ones, so that the gain can be
+        # measured with `v2imap evaluate`
+        write_detection_folder(out / "lidar_only", frames, names=names, meta=meta)
+        frames, stats["camera"] = _camera_fusion(config, frames, names)
+        meta["camera_fusion"] = {"labels_2d": config.camera_2d, "camera": config.camera,
+                                 "extrinsic": config.extrinsic}
     write_detection_folder(out, frames, names=names, meta=meta)
     per_class: dict[str, int] = {}
     for d in frames:
@@ -189,6 +200,33 @@ def run_detect(config: DetectConfig, *, progress: Callable | None = None) -> Det
     write_yaml(out / "config.yaml", asdict(config))
     write_json(out / "summary.json", summary)
     return DetectOutcome(out, summary)
+
+
+def _camera_fusion(config: DetectConfig, frames: list[Detections], names: list[str]
+                   ) -> tuple[list[Detections], dict]:
+    from ..io.calibration_files import read_camera, read_extrinsic
+    from .camera_fusion import fuse_camera, read_2d_labels
+
+    if not config.camera or not config.extrinsic:
+        raise UsageError("--camera-2d needs --camera (intrinsics) and --extrinsic (T_camera_lidar)")
+    folder = Path(config.camera_2d)
+    if not folder.is_dir():
+        raise InputError(f"2D label folder {folder} does not exist")
+    cam = read_camera(config.camera)
+    T = read_extrinsic(config.extrinsic).T_to_from
+    counts = {"frames_with_2d": 0, "confirmed": 0, "unconfirmed": 0, "outside": 0}
+    out = []
+    for name, det in zip(names, frames, strict=True):
+        path = folder / f"{name}.txt"
+        if not path.is_file():
+            out.append(det)
+            continue
+        counts["frames_with_2d"] += 1
+        fused = fuse_camera(det.boxes, read_2d_labels(path), cam, T)
+        for b in fused:
+            counts[b.extra["camera"]] += 1
+        out.append(Detections(det.stamp_ns, det.frame_id, fused))
+    return out, counts
 
 
 def _make_detector(config: DetectConfig):

@@ -120,9 +120,76 @@ def rehash(ijk, n, capacity):
     return table_keys, table_vals
 
 
+@njit(cache=True)
+def build_neighbor_lists(ijk, valid, n, table_keys, table_vals, offsets):
+    """Per grid cell, the valid voxels a point in that cell scores against (in offset order).
+
+    Cells are those with at least one valid voxel among ``cell + offsets``. Returns
+    (cell_keys, cell_vals, start, nbr): a hash table like the voxel one mapping a cell to its
+    index c, whose neighbours are ``nbr[start[c]:start[c + 1]]``. One probe per point then
+    replaces one probe per offset, and invalid or empty voxels are never visited."""
+    nk = offsets.shape[0]
+    nvalid = 0
+    for v in range(n):
+        if valid[v] != 0:
+            nvalid += 1
+    m = max(nvalid * nk, 1)
+    cap = 64
+    while cap < 2 * m:
+        cap *= 2
+    cell_keys = np.full(cap, -1, dtype=np.int64)
+    cell_vals = np.full(cap, -1, dtype=np.int32)
+    cell_ijk = np.empty((m, 3), dtype=np.int64)
+    mask = cap - 1
+    ncell = 0
+    for v in range(n):
+        if valid[v] == 0:
+            continue
+        for k in range(nk):
+            ix = ijk[v, 0] - offsets[k, 0]
+            iy = ijk[v, 1] - offsets[k, 1]
+            iz = ijk[v, 2] - offsets[k, 2]
+            if ix < -_BIAS or ix >= _BIAS or iy < -_BIAS or iy >= _BIAS or iz < -_BIAS or iz >= _BIAS:
+                continue
+            key = _pack(ix, iy, iz)
+            h = _hash(ix, iy, iz, mask)
+            while True:
+                kk = cell_keys[h]
+                if kk == key:
+                    break
+                if kk == -1:
+                    cell_keys[h] = key
+                    cell_vals[h] = ncell
+                    cell_ijk[ncell, 0] = ix
+                    cell_ijk[ncell, 1] = iy
+                    cell_ijk[ncell, 2] = iz
+                    ncell += 1
+                    break
+                h = (h + 1) & mask
+    start = np.zeros(ncell + 1, dtype=np.int64)
+    for c in range(ncell):
+        cnt = 0
+        for k in range(nk):
+            v = _lookup(table_keys, table_vals, cell_ijk[c, 0] + offsets[k, 0],
+                        cell_ijk[c, 1] + offsets[k, 1], cell_ijk[c, 2] + offsets[k, 2])
+            if v >= 0 and valid[v] != 0:
+                cnt += 1
+        start[c + 1] = start[c] + cnt
+    nbr = np.empty(start[ncell], dtype=np.int32)
+    for c in range(ncell):
+        j = start[c]
+        for k in range(nk):
+            v = _lookup(table_keys, table_vals, cell_ijk[c, 0] + offsets[k, 0],
+                        cell_ijk[c, 1] + offsets[k, 1], cell_ijk[c, 2] + offsets[k, 2])
+            if v >= 0 and valid[v] != 0:
+                nbr[j] = v
+                j += 1
+    return cell_keys, cell_vals, start, nbr
+
+
 @njit(cache=True, parallel=True)
-def score_derivatives(src, R, t, res, radius, origin, table_keys, table_vals, means, icov,
-                      valid, offsets, d1, d2):
+def score_derivatives(src, R, t, res, radius, origin, cell_keys, cell_vals, start, nbr, means,
+                      icov, d1, d2):
     """Score, gradient (6) and Hessian (6,6) of the NDT score at pose (R, t).
 
     Returns (score, gradient, hessian, points_with_neighbours). Per point the neighbour terms
@@ -136,7 +203,6 @@ def score_derivatives(src, R, t, res, radius, origin, table_keys, table_vals, me
     inv_res = 1.0 / res
     radius2 = radius * radius
     o0, o1, o2 = origin[0], origin[1], origin[2]
-    nk = offsets.shape[0]
     for c in prange(nchunks):
         a0 = a1 = a2 = a3 = a4 = a5 = a6 = 0.0
         h00 = h01 = h02 = h03 = h04 = h05 = 0.0
@@ -161,11 +227,11 @@ def score_derivatives(src, R, t, res, radius, origin, table_keys, table_vals, me
             s0 = s1 = s2 = 0.0
             pxx = pxy = pxz = pyy = pyz = pzz = 0.0
             seen = 0
-            for k in range(nk):
-                v = _lookup(table_keys, table_vals, bx + offsets[k, 0], by + offsets[k, 1],
-                            bz + offsets[k, 2])
-                if v < 0 or valid[v] == 0:
-                    continue
+            cell = _lookup(cell_keys, cell_vals, bx, by, bz)
+            if cell < 0:
+                continue
+            for j in range(start[cell], start[cell + 1]):
+                v = nbr[j]
                 q0 = y0 - means[v, 0]
                 q1 = y1 - means[v, 1]
                 q2 = y2 - means[v, 2]
@@ -290,8 +356,8 @@ def score_derivatives(src, R, t, res, radius, origin, table_keys, table_vals, me
 
 
 @njit(cache=True, parallel=True)
-def score_metrics(src, R, t, res, radius, origin, table_keys, table_vals, means, icov, valid,
-                  offsets, d1, d2):
+def score_metrics(src, R, t, res, radius, origin, cell_keys, cell_vals, start, nbr, means, icov,
+                  d1, d2):
     """Score and health figures at pose (R, t), no derivatives.
 
     Returns (score, nvtl_sum, points_with_neighbours, sq_dist_sum, lever2_sum, n_fit):
@@ -322,11 +388,11 @@ def score_metrics(src, R, t, res, radius, origin, table_keys, table_vals, means,
             seen = 0
             best = 0.0
             dmin = np.inf
-            for k in range(offsets.shape[0]):
-                v = _lookup(table_keys, table_vals, bx + offsets[k, 0], by + offsets[k, 1],
-                            bz + offsets[k, 2])
-                if v < 0 or valid[v] == 0:
-                    continue
+            cell = _lookup(cell_keys, cell_vals, bx, by, bz)
+            if cell < 0:
+                continue
+            for j in range(start[cell], start[cell + 1]):
+                v = nbr[j]
                 q0 = y0 - means[v, 0]
                 q1 = y1 - means[v, 1]
                 q2 = y2 - means[v, 2]

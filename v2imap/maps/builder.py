@@ -105,6 +105,8 @@ class BuildMapOptions:
     coarse_to_fine: tuple[float, ...] = (2.0,)
     # a static sensor's prediction is within millimetres: no coarse level needed
     static_coarse_to_fine: tuple[float, ...] = ()
+    # the first frame of a later input starts from its rough --init
+    entry_coarse_to_fine: tuple[float, ...] = (4.0, 2.0)
     neighbor_search: str = "DIRECT7"
     max_iterations: int = 30
     mode: str = "auto"
@@ -131,7 +133,7 @@ class BuildMapOptions:
     deskew_refine: bool = True
     deskew_planar: bool = True
     # health gates
-    min_nvtl_ratio: float = 0.2
+    min_nvtl_ratio: float = 0.1
     min_fit_ratio: float = 0.3
     max_jump_m: float = 1.0
     max_jump_deg: float = 5.0
@@ -177,6 +179,7 @@ class BuildMapOptions:
         d = asdict(self)
         d["coarse_to_fine"] = list(self.coarse_to_fine)
         d["static_coarse_to_fine"] = list(self.static_coarse_to_fine)
+        d["entry_coarse_to_fine"] = list(self.entry_coarse_to_fine)
         return d
 
     @classmethod
@@ -198,7 +201,7 @@ class BuildMapOptions:
             d["dynamic"] = DynamicOptions(**dyn)
         elif isinstance(dyn, DynamicOptions):
             d["dynamic"] = dyn
-        for key in ("coarse_to_fine", "static_coarse_to_fine"):
+        for key in ("coarse_to_fine", "static_coarse_to_fine", "entry_coarse_to_fine"):
             if key in d and d[key] is not None:
                 ctf = d[key]
                 d[key] = tuple(float(c) for c in (ctf if isinstance(ctf, (list, tuple)) else [ctf]))
@@ -241,10 +244,13 @@ def _stride(points: np.ndarray, max_points: int) -> np.ndarray:
 def _deskew_twist(twist: np.ndarray, planar: bool) -> np.ndarray:
     """The twist used for de-skewing: roll and pitch rates dropped for ground vehicles (they
     are ~0 there, and frame-to-frame pose noise in them would bend every sweep)."""
-    if not planar:
-        return twist
     out = np.array(twist, dtype=np.float64)
-    out[3:5] = 0.0
+    if planar:
+        out[3:5] = 0.0
+    # below walking pace a sweep is not smeared measurably; de-skewing with pose noise as the
+    # "motion" would only bend it (a static roadside sensor)
+    if np.linalg.norm(out[:3]) < 0.2 and np.linalg.norm(out[3:]) < math.radians(1.0):
+        out[:] = 0.0
     return out
 
 
@@ -375,6 +381,11 @@ class MapBuilder:
         self.ndt_map = None
         self._ndt_options = self.options.ndt_options()
         self._ndt_options_static = self.options.ndt_options(static=True)
+        from dataclasses import replace as _replace
+
+        # a new input's first frame starts from a rough pose: search wider
+        self._ndt_options_wide = _replace(self._ndt_options,
+                                          coarse_to_fine=tuple(self.options.entry_coarse_to_fine))
         self.frame = 0                 # frames integrated (kept) — occupancy's clock
         self.frames_seen = 0
         self.rows: list[dict[str, Any]] = []
@@ -417,8 +428,12 @@ class MapBuilder:
             T[:3, 3] -= self.origin
             return T, None
         t_b, T_b = seg.last[-1]
-        if seg.mode == "static" or len(seg.last) < 2:
-            return T_b.copy(), (np.zeros(6) if seg.mode == "static" else None)
+        if seg.mode == "static":
+            # the mount sways about where it stands: predict the reference pose, so that no
+            # frame's error carries over into the next
+            return (seg.ref_T if seg.ref_T is not None else T_b).copy(), np.zeros(6)
+        if len(seg.last) < 2:
+            return T_b.copy(), None
         t_a, T_a = seg.last[-2]
         dt = (t_b - t_a) * 1e-9
         if dt <= 0:
@@ -511,6 +526,23 @@ class MapBuilder:
             return False
         return bool(res.converged or res.step_converged or res.reason.startswith("stalled"))
 
+    def _stable_points(self, pts: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """A static sensor's points that fall on established background (voxels hit in at least
+        half the frames since they were first seen, for 3+ frames): traffic moves and would
+        pull the mount-jitter estimate by centimetres."""
+        occ = self.occupancy
+        if len(occ) == 0 or self.frame < 4:
+            return pts
+        idx = occ.lookup(self._to_local(pts, T))
+        ok = idx >= 0
+        sel = idx[ok]
+        span = np.maximum(self.frame - occ.first_hit[sel].astype(np.int64), 1)
+        good = (occ.hits[sel] >= 3) & (occ.hits[sel] >= 0.5 * span) & (occ.misses_since_hit[sel] == 0)
+        ok[ok] = good
+        if ok.sum() < 0.3 * len(pts):
+            return pts
+        return pts[ok]
+
     def _align(self, pts: np.ndarray, T_init: np.ndarray, seg: _Segment, *, coarse: bool,
                ground_first: bool = True):
         """NDT of one frame. Static sensor: one level. Moving sensor: first without the
@@ -519,8 +551,8 @@ class MapBuilder:
         from .ndt import ndt_align
 
         if seg.mode == "static":
-            return ndt_align(self._source(pts), self.ndt_map, init_T_target_source=T_init,
-                             options=self._ndt_options_static)
+            return ndt_align(self._source(self._stable_points(pts, T_init)), self.ndt_map,
+                             init_T_target_source=T_init, options=self._ndt_options_static)
         T = T_init
         its = 0
         ground = ground_mask(pts) if ground_first else None
@@ -606,7 +638,15 @@ class MapBuilder:
             pts = deskew_points(scan.points_xyz, offsets, _deskew_twist(twist, opts.deskew_planar))
         t_a = time.perf_counter()
         try:
-            res = self._align(pts, T_pred, seg, coarse=True)
+            if not seg.last:
+                # entering the map from a rough pose (a later input): wide coarse-to-fine, all
+                # points (the sensor's kind and tilt are not known yet)
+                from .ndt import ndt_align
+
+                res = ndt_align(self._source(pts), self.ndt_map, init_T_target_source=T_pred,
+                                options=self._ndt_options_wide)
+            else:
+                res = self._align(pts, T_pred, seg, coarse=True)
             if can_deskew and self._usable(res) and seg.last:
                 # the motion the registration found de-skews the sweep better than the
                 # prediction did; while bootstrapping (no velocity yet) iterate, re-deskewing
@@ -770,8 +810,6 @@ class MapBuilder:
         if seg.mode == "static":
             return (seg.static_kf < opts.static_keyframes
                     and seg.kept % max(opts.static_keyframe_every, 1) == 0)
-        if seg.mode == "unknown":
-            return False
         d_m, d_deg = _pose_delta(seg.kf_T, T)
         return d_m >= opts.keyframe_distance_m or d_deg >= opts.keyframe_rotation_deg
 
@@ -910,7 +948,6 @@ class MapBuilder:
                               np.ascontiguousarray(arrays[f"ndt{k}_count"]),
                               np.ascontiguousarray(arrays[f"ndt{k}_sum"]),
                               np.ascontiguousarray(arrays[f"ndt{k}_sxx"]))
-            m.num_points = int(meta.get("ndt_num_points", 0))
             m.prepare(b._ndt_options)
             b.ndt_map = m
         return b

@@ -11,13 +11,73 @@ at the first frame and the estimate is compared as ``T_world_map · T_map_lidar`
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from ..demo import DemoContext, StageResult
 
-__all__ = ["run", "VEHICLE_TOPIC"]
+__all__ = ["run", "VEHICLE_TOPIC", "SimWorld", "simulated_world"]
 
 VEHICLE_TOPIC = "/vehicle/lidar/points"
+
+
+@dataclass
+class SimWorld:
+    """A roadside map and a vehicle drive with exact poses, for tests, benchmarks, examples.
+
+    ``map_points`` (N,3): what the roadside HDL-32E sees of the static scene (three sweeps,
+    0.1 m voxels), in the roadside LiDAR frame = the map frame; ``T_world_map``;
+    ``scans``: the vehicle's VLP-16 sweeps (traffic, motion during the sweep);
+    ``gt_T_map_lidar`` (F,4,4): their true poses in the map frame; ``scenario``."""
+
+    scenario: object
+    map_points: np.ndarray
+    T_world_map: np.ndarray
+    scans: list
+    gt_T_map_lidar: np.ndarray
+    stamps_ns: np.ndarray
+
+
+def simulated_world(seed: int = 1, frames: int = 40, *, map_sweeps: int = 3,
+                    rng_seed: int = 7) -> SimWorld:
+    """Simulate the map (roadside view of the empty scene) and the vehicle drive of ``seed``."""
+    from ..geometry import invert_T
+    from ..sim import HDL32E, VLP16, build_scenario, simulate_scan
+
+    scn = build_scenario(seed, frames)
+    rng = np.random.default_rng(rng_seed)
+    caster = scn.scene.caster()
+    T_world_map = scn.T_world_mount @ scn.roadside.T_platform_lidar
+    P = np.vstack([simulate_scan(caster, T_world_map, HDL32E, rng).points_xyz
+                   for _ in range(map_sweeps)])
+    keep = np.unique(np.floor(P / 0.1).astype(np.int64), axis=0, return_index=True)[1]
+    P = P[np.sort(keep)]
+    scans, gt = [], []
+    for st in scn.stamps_ns:
+        st = int(st)
+        T0 = scn.vehicle_T_world_lidar(st)
+        T1 = scn.vehicle_T_world_lidar(st + VLP16.period_ns)
+        scans.append(simulate_scan(scn.scene_at(st, exclude_track_ids=(0,)), T0, VLP16, rng,
+                                   stamp_ns=st, T_world_lidar_end=T1, frame_id="vehicle_lidar"))
+        gt.append(invert_T(T_world_map) @ T0)
+    return SimWorld(scn, P, T_world_map, scans, np.stack(gt), np.asarray(scn.stamps_ns, np.int64))
+
+
+def _T_world_map(map_dir: Path, roadside_gt) -> np.ndarray:
+    """The map frame in the world frame. A roadside map's frame is its first roadside LiDAR
+    frame unless build-map georeferenced it; its ``poses.tum`` says which: with the mapping
+    sensor's ``T_map_lidar`` at the first map frame and the truth ``T_world_lidar`` at that
+    stamp, ``T_world_map = T_world_lidar · T_map_lidar⁻¹`` holds either way."""
+    from ..geometry import invert_T
+    from ..io.map_files import read_map
+
+    md = read_map(map_dir)
+    if len(md.trajectory) == 0:
+        return roadside_gt.T_world_sensor[0]  # no poses: the documented default frame
+    stamp = int(md.trajectory.stamps_ns[0])
+    return roadside_gt.pose_at(stamp) @ invert_T(md.trajectory.T_world_sensor[0])
 
 
 def run(ctx: DemoContext) -> StageResult:
@@ -48,7 +108,7 @@ def run(ctx: DemoContext) -> StageResult:
     if gt_dir is not None and (Path(gt_dir) / "vehicle_lidar_poses.tum").is_file():
         gt = read_tum(Path(gt_dir) / "vehicle_lidar_poses.tum")
         roadside = read_tum(Path(gt_dir) / "roadside_lidar_poses.tum")
-        T_world_map = roadside.T_world_sensor[0]
+        T_world_map = _T_world_map(Path(ctx.artifacts["map_dir"]), roadside)
         errors = evaluate_trajectory(run_.trajectory, gt, T_gt_est=T_world_map)
         metrics["ape_t_rmse_m"] = round(errors.ape_translation["rmse"], 4)
         metrics["ape_r_rmse_deg"] = round(errors.ape_rotation_deg["rmse"], 4)

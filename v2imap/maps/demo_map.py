@@ -6,8 +6,9 @@ Figures:
   plus the objects that do not move during the recording (parked and queued cars are real
   surfaces of the map), from Open3D's exact point-to-triangle distance.
 * ``ghost fraction``: share of map points inside the volume swept by the moving objects
-  (their boxes at every frame stamp and 3 instants between stamps; the bottom 0.1 m of each
-  box is left out, since the road under a car is rightly in the map).
+  (their boxes at every frame stamp and 3 instants between stamps, grown by 0.1 m on the sides
+  and top since points on a car's surface lie on its box faces; the bottom 0.1 m of each box is
+  left out, since the road under a car is rightly in the map).
 * trajectory errors: evo APE (translation RMSE, rotation RMSE) of ``poses.tum`` against the
   ground-truth sensor poses. The first pose is given to build-map as the georeference
   (``--init``, the surveyed pose of the roadside unit), so the comparison is in the world frame.
@@ -65,8 +66,10 @@ def surface_distances(points_world: np.ndarray, scn, *, exclude_track_ids: tuple
 
 
 def ghost_mask(points_world: np.ndarray, scn, *, floor_margin: float = 0.1, substeps: int = 4,
-               exclude_track_ids: tuple[int, ...] = ()) -> np.ndarray:
-    """True for points inside the volume swept by any moving object during the recording."""
+               surface_margin: float = 0.1, exclude_track_ids: tuple[int, ...] = ()) -> np.ndarray:
+    """True for points inside the volume swept by any moving object during the recording
+    (each box grown by ``surface_margin`` on its sides and top: points sampled *on* a car's
+    surface lie on its box faces)."""
     pts = np.asarray(points_world, dtype=np.float64)
     inside = np.zeros(len(pts), dtype=bool)
     st = scn.stamps_ns
@@ -84,8 +87,9 @@ def ghost_mask(points_world: np.ndarray, scn, *, floor_margin: float = 0.1, subs
             if not near.any():
                 continue
             q = (pts[near] - c) @ T[:3, :3]
-            hit = (np.abs(q[:, 0]) < l / 2) & (np.abs(q[:, 1]) < w / 2)
-            hit &= (q[:, 2] > -h / 2 + floor_margin) & (q[:, 2] < h / 2)
+            m = surface_margin
+            hit = (np.abs(q[:, 0]) < l / 2 + m) & (np.abs(q[:, 1]) < w / 2 + m)
+            hit &= (q[:, 2] > -h / 2 + floor_margin) & (q[:, 2] < h / 2 + m)
             idx = np.flatnonzero(near)
             inside[idx[hit]] = True
     return inside

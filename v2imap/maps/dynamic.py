@@ -46,9 +46,11 @@ _EMPTY = np.int64(-1)
 class DynamicOptions:
     """How moving objects are told apart from the static background.
 
-    ``min_hits``: frames a voxel must be hit in to be kept at all. ``static_min_fraction``: for
+    ``min_hits``: frames a voxel must be hit in to be kept at all (``moving_min_hits`` when a
+    sensor moved: it sees each place from many positions, a passing car only briefly). ``static_min_fraction``: for
     a static sensor, the fraction of the frames since a voxel was first hit in which it must be
-    hit again (a car that waited at the light is hit in a few per cent of them).
+    hit again (a fixed sensor fires along the same rays every sweep, so background is hit in
+    nearly every frame it is not hidden; a car that passed or waited at the light is not).
     ``static_min_span``: a static sensor must have watched a voxel for this many frames since
     its first hit before it can count as background (what appears in the last frames of a
     recording cannot be told from a car passing by; capped at half the frames integrated).
@@ -61,7 +63,8 @@ class DynamicOptions:
 
     enabled: bool = True
     min_hits: int = 2
-    static_min_fraction: float = 0.15
+    moving_min_hits: int = 2
+    static_min_fraction: float = 0.5
     static_min_span: int = 10
     max_miss_ratio: float = 0.5
     max_consecutive_misses: int = 3
@@ -359,7 +362,8 @@ class VoxelOccupancy:
         hits = self.hits[:n].astype(np.int64)
         if not options.enabled:
             return hits >= 1
-        keep = hits >= options.min_hits
+        need = options.min_hits if static_sensor else max(options.min_hits, options.moving_min_hits)
+        keep = hits >= min(need, max(frames_done, 1))
         misses = self.misses[:n]
         keep &= misses <= options.max_miss_ratio * hits
         keep &= self.misses_since_hit[:n] < options.max_consecutive_misses

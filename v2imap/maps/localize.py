@@ -429,9 +429,9 @@ class PreparedScan:
     cropped_xyz: np.ndarray         # deskewed, cropped, full density
     options: LocalizeOptions
     seed: int = 0
-    _search: tuple[np.ndarray, np.ndarray, bool] | None = None
+    _search: tuple[np.ndarray, np.ndarray, bool, np.ndarray] | None = None
 
-    def _ensure(self) -> tuple[np.ndarray, np.ndarray, bool]:
+    def _ensure(self) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]:
         if self._search is None:
             self._search = _search_features(self.points_xyz, self.cropped_xyz, self.options,
                                             np.random.default_rng(self.seed))
@@ -448,6 +448,11 @@ class PreparedScan:
     @property
     def ground_found(self) -> bool:
         return self._ensure()[2]
+
+    @property
+    def nonground_xyz(self) -> np.ndarray:
+        """Downsampled points more than 0.3 m above the scan's ground (lidar frame)."""
+        return self._ensure()[3]
 
 
 def deskew(points_xyz: np.ndarray, time_offset_ns: np.ndarray, velocity: np.ndarray) -> np.ndarray:
@@ -484,7 +489,7 @@ def prepare_scan(points_xyz: np.ndarray, options: LocalizeOptions,
 
 
 def _search_features(ds: np.ndarray, pts: np.ndarray, o: LocalizeOptions,
-                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, bool]:
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]:
     """Ground plane of the scan (points below the sensor within 30 m) and its bird's-eye
     structure points in the scan's level frame."""
     rr = np.linalg.norm(ds[:, :2], axis=1) if len(ds) else np.zeros(0)
@@ -508,7 +513,9 @@ def _search_features(ds: np.ndarray, pts: np.ndarray, o: LocalizeOptions,
         bev = np.zeros((0, 2))
     if len(bev) > o.bev_points:
         bev = bev[np.sort(rng.choice(len(bev), o.bev_points, replace=False))]
-    return bev, T_level_lidar, plane is not None
+    h = ds @ R_lidar_level[:, 2] + height if len(ds) else np.zeros(0)
+    nonground = ds[h > 0.3] if np.count_nonzero(h > 0.3) >= 50 else ds
+    return bev, T_level_lidar, plane is not None, nonground
 
 
 @dataclass
@@ -693,6 +700,9 @@ class Localizer:
         return self._ndt.ndt_align(pts, self.map.ndt_map, init_T_target_source=T_init,
                                    options=self._ndt_search_opts if search else self._ndt_opts)
 
+    def _rank(self, prep: PreparedScan, T: np.ndarray) -> float:
+        return float(self._score(prep.nonground_xyz, T)[1])
+
     def _score(self, pts: np.ndarray, T: np.ndarray) -> tuple[float, float]:
         return self._ndt.score_pose(pts, self.map.ndt_map, T, resolution=self.o.score_resolution)
 
@@ -816,27 +826,30 @@ class Localizer:
         # NDT score (coarse resolution) of the survivors, then alignment of the best few.
         sub = prep.points_xyz[:: max(1, len(prep.points_xyz) // o.search_points)]
         hyps = []
-        for x, y, yaw in seeds:
+        for rank, (x, y, yaw) in enumerate(seeds):
             T = m.pose_from_hypothesis(x, y, yaw, prep.T_level_lidar)
             _tp, nv = self._score(sub, T)
-            hyps.append(Hypothesis(T, float("nan"), float(nv)))
-        hyps.sort(key=lambda h: -h.ndt_score if np.isfinite(h.ndt_score) else np.inf)
+            hyps.append(Hypothesis(T, float(-rank), float(nv)))   # bev_score: -rank (higher = better)
+        by_ndt = sorted(hyps, key=lambda h: -h.ndt_score if np.isfinite(h.ndt_score) else np.inf)
         if self._debug is not None:
-            self._debug("ndt-score", hyps)
+            self._debug("ndt-score", by_ndt)
+        # Align the best few by NDT score and the best few by the bird's-eye score: far from
+        # the roadside pole the un-aligned NDT score is noisy and can demote the true pose.
+        chosen = {id(h) for h in by_ndt[: o.keep_ndt]}
+        order = by_ndt[: o.keep_ndt] + [h for h in hyps[: o.keep_ndt] if id(h) not in chosen]
         out: list[Hypothesis] = []
-        for h in hyps:
-            if len(out) >= o.keep_ndt:
-                break
+        for h in order:
             h.result = self._align(sub, h.T_map_lidar, search=True)
             h.T_map_lidar = h.result.T_target_source
             if any(_close(h.T_map_lidar, g.T_map_lidar, 0.3, 2.0) for g in out):
                 continue  # converged onto a pose we already have
             out.append(h)
-        # Rank by NVTL at the coarse resolution: at 1 m a wrong pose where a few points fit
-        # well can out-score the truth (NVTL averages only points near a voxel); the coarse
-        # score rewards agreement of the whole structure.
+        # Rank by NVTL at the coarse resolution of the points off the ground: at 1 m a wrong
+        # pose where a few points fit well can out-score the truth (NVTL averages only points
+        # near a voxel), and ground points fit on every road (autoware_universe#2044's
+        # "no-ground score"); the coarse structure score tells the places apart.
         for h in out:
-            h.rank_score = float(self._score(prep.points_xyz, h.T_map_lidar)[1])
+            h.rank_score = self._rank(prep, h.T_map_lidar)
         out.sort(key=lambda h: -h.rank_score if np.isfinite(h.rank_score) else np.inf)
         if out and len(sub) < len(prep.points_xyz):
             # the winner's final figures with every point (comparable with tracking frames)
@@ -898,13 +911,24 @@ class Localizer:
                     and fr.state in ("tracking", "recovered")):
                 # The first velocity is known only now: deskew this sweep (and the first
                 # one, whose result is revised in place) and align again.
-                self._redo_with_deskew(scan, fr)
                 if self._init_pending is not None:
-                    self._redo_with_deskew(*self._init_pending)
+                    # Velocity and both first poses jointly: deskew with the velocity between
+                    # the two poses, re-align both, repeat until the velocity settles (the
+                    # un-deskewed first estimates are biased differently).
                     s0, f0 = self._init_pending
+                    for _ in range(4):
+                        self._redo_with_deskew(s0, f0)
+                        self._redo_with_deskew(scan, fr)
+                        dt = (fr.stamp_ns - f0.stamp_ns) * 1e-9
+                        v = log_se3(invert_T(f0.T_map_lidar) @ fr.T_map_lidar) / max(dt, 1e-6)
+                        change = float(np.linalg.norm(v[:3] - self.velocity[:3]))
+                        self.velocity = v
+                        if change < 0.05:
+                            break
                     self.history = [(f0.stamp_ns, f0.T_map_lidar), (fr.stamp_ns, fr.T_map_lidar)]
                     self._init_pending = None
                 else:
+                    self._redo_with_deskew(scan, fr)
                     self.history = [(fr.stamp_ns, fr.T_map_lidar)]
                 self.T_last = self.T_fix = fr.T_map_lidar
         fr.time_ms = (time.perf_counter() - t0) * 1e3
@@ -917,7 +941,7 @@ class Localizer:
                             time_offset_ns=scan.fields.get("time_offset_ns"), velocity=self.velocity)
         if len(prep.points_xyz) < self.o.min_points // 4:
             return
-        res = self._align(prep.points_xyz, fr.T_map_lidar, search=True)
+        res = self._align(prep.points_xyz, fr.T_map_lidar)
         if self._gates(res, None, fr.stamp_ns, check_jump=False):
             return
         new = self._result(fr.index, fr.stamp_ns, res.T_target_source, fr.state, fr.source,
@@ -925,7 +949,8 @@ class Localizer:
         for name in ("T_map_lidar", "nvtl", "transform_probability", "fitness", "iterations",
                      "converged", "degenerate", "covariance", "std_xyz_m", "std_rpy_deg"):
             setattr(fr, name, getattr(new, name))
-        fr.reason = (fr.reason + "; " if fr.reason else "") + "re-aligned after deskew"
+        if "re-aligned after deskew" not in fr.reason:
+            fr.reason = (fr.reason + "; " if fr.reason else "") + "re-aligned after deskew"
 
     def _bridge(self, idx: int, stamp: int, why: str) -> FrameResult:
         T = self.predict(stamp)
@@ -971,11 +996,17 @@ class Localizer:
         hyps: list[Hypothesis] = []
         why = ""
         if self.init_T is not None:
+            # The given pose is one hypothesis among those of a local search around it (a
+            # rough --init or GNSS fix converges to the nearest NDT optimum, not always the
+            # right one).
             res = self._align(prep.points_xyz, self.init_T, search=True)
-            if not self._gates(res, None, stamp, check_jump=False):
-                hyps = [Hypothesis(res.T_target_source, float("nan"), float("nan"), res)]
-            else:
-                hyps = self.search(prep, centre_T=self.init_T)
+            direct = Hypothesis(res.T_target_source, float("nan"), float("nan"), res)
+            direct.rank_score = self._rank(prep, direct.T_map_lidar)
+            hyps = self.search(prep, centre_T=self.init_T, radius=self.o.local_radius_m,
+                               yaw_half_deg=self.o.local_yaw_deg)
+            if not any(_close(direct.T_map_lidar, h.T_map_lidar, 0.3, 2.0) for h in hyps):
+                hyps.append(direct)
+            hyps.sort(key=lambda h: -h.rank_score if np.isfinite(h.rank_score) else np.inf)
             best, why = self._pick(hyps, stamp, global_=False)
             source = "init"
         else:
@@ -998,7 +1029,7 @@ class Localizer:
         was_lost = self.failures > 0 or since > self.o.max_bridge_s
         # Until a velocity is established over a few frames the prediction may be a metre
         # off: align through the coarse level too (wider basin).
-        settled = len(self.history) >= 3 and not was_lost
+        settled = self.velocity is not None and not was_lost
         res = self._align(prep.points_xyz, T_pred, search=not settled)
         reasons = self._gates(res, T_pred, stamp, check_jump=True) if since <= self.o.max_bridge_s \
             else ["gap too long: " + f"{since:.1f} s"]

@@ -312,9 +312,11 @@ class NdtMap:
             f"{r:g} m is not an integer multiple of any; build the map at {r:g} m or a divisor of it")
 
     def prepare(self, options: NdtOptions) -> None:
-        """Derive every level ``options`` will use now, so later alignments do not pay for it."""
+        """Derive every level ``options`` will use, with its neighbour lists, now, so later
+        alignments do not pay for it (after ``add_points`` the lists are rebuilt on use)."""
         for r in options.levels():
-            self.level(r, options.min_points_per_voxel, options.eigenvalue_ratio)
+            lvl = self.level(r, options.min_points_per_voxel, options.eigenvalue_ratio)
+            lvl.neighbor_lists(options.neighbor_search)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -342,23 +344,22 @@ class _Evaluator:
 
         self.K = K
         self.src = src
-        self.args = level.kernel_args()
+        self.args = level.kernel_args(search)
         self.res = level.resolution
         self.radius = level.resolution if search == "RADIUS" else 0.0
-        self.offsets = K.OFFSETS[search]
         self.d1, self.d2 = gauss_constants(level.resolution, outlier_ratio)
 
     def derivatives(self, T: np.ndarray):
         R = np.ascontiguousarray(T[:3, :3])
         t = np.ascontiguousarray(T[:3, 3])
         return self.K.score_derivatives(self.src, R, t, self.res, self.radius, *self.args,
-                                        self.offsets, self.d1, self.d2)
+                                        self.d1, self.d2)
 
     def metrics(self, T: np.ndarray):
         R = np.ascontiguousarray(T[:3, :3])
         t = np.ascontiguousarray(T[:3, 3])
         return self.K.score_metrics(self.src, R, t, self.res, self.radius, *self.args,
-                                    self.offsets, self.d1, self.d2)
+                                    self.d1, self.d2)
 
 
 def _newton_direction(g: np.ndarray, H: np.ndarray):
@@ -562,7 +563,7 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
     hit_cap = False
     H = np.zeros((6, 6))
     with _Threads(opts.num_threads):
-        for li, (r, lvl) in enumerate(zip(levels, lvls)):
+        for li, (r, lvl) in enumerate(zip(levels, lvls, strict=True)):
             final = li == len(levels) - 1
             if lvl.num_gaussians == 0:
                 per_level[f"{r:g}"] = 0
@@ -601,13 +602,18 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
     Hf = -0.5 * (H + H.T)
     lam, V = np.linalg.eigh(Hf)
     top = max(float(np.max(np.abs(lam))), 1e-300)
-    cov = V @ np.diag(1.0 / np.maximum(lam, 1e-9 * top)) @ V.T
-    degeneracy, rot_degeneracy, direction = _degeneracy(Hf)
+    if nb2 == 0 or not lam[-1] > 0:  # no information at all (no overlap)
+        cov = np.full((6, 6), np.nan)
+        degeneracy, rot_degeneracy, direction = 0.0, 0.0, np.zeros(6)
+    else:
+        cov = V @ np.diag(1.0 / np.maximum(lam, 1e-9 * top)) @ V.T
+        degeneracy, rot_degeneracy, direction = _degeneracy(Hf)
     degenerate = degeneracy < opts.degeneracy_ratio
 
     reason = ""
     if nb2 == 0:
-        reason = "no overlap: no source point lies near a map voxel at the final pose"
+        reason = ("no overlap: no source point lies near a map voxel; check the initial guess "
+                  "and that both clouds show the same place")
     elif failure:
         reason = failure
     elif hit_cap:

@@ -52,6 +52,7 @@ class VoxelLevel:
         self.valid = np.zeros(cap, dtype=np.uint8)
         self.table_keys = np.full(64, -1, dtype=np.int64)
         self.table_vals = np.full(64, -1, dtype=np.int32)
+        self._neighbors: dict[str, tuple] = {}  # search mode -> per-cell neighbour lists
 
     # -- growth -------------------------------------------------------------------------
     def _reserve(self, n_new: int) -> None:
@@ -104,6 +105,7 @@ class VoxelLevel:
         return ids
 
     def _update_gaussians(self, ids: np.ndarray) -> None:
+        self._neighbors = {}  # the set of valid voxels may change
         n = self.count[ids].astype(float)
         s = self.sum[ids]
         q = self.sxx[ids]
@@ -165,8 +167,17 @@ class VoxelLevel:
     def num_gaussians(self) -> int:
         return int(self.valid[: self.n_voxels].sum())
 
-    def kernel_args(self) -> tuple:
-        """The arrays the score kernels take, in their order."""
+    def neighbor_lists(self, search: str) -> tuple:
+        """(cell_keys, cell_vals, start, nbr) for a search mode (built on first use after any
+        change; see ``_kernels.build_neighbor_lists``)."""
+        lists = self._neighbors.get(search)
+        if lists is None:
+            lists = K.build_neighbor_lists(self.ijk, self.valid, self.n_voxels, self.table_keys,
+                                           self.table_vals, K.OFFSETS[search])
+            self._neighbors[search] = lists
+        return lists
+
+    def kernel_args(self, search: str) -> tuple:
+        """The arrays the score kernels take, in their order, for one search mode."""
         nv = max(self.n_voxels, 1)
-        return (self.origin, self.table_keys, self.table_vals, self.means[:nv], self.icov[:nv],
-                self.valid[:nv])
+        return (self.origin, *self.neighbor_lists(search), self.means[:nv], self.icov[:nv])

@@ -63,7 +63,7 @@ class CalibScenarioConfig:
     cx: float = 643.0
     cy: float = 478.0
     dist: tuple[float, ...] = (-0.12, 0.08, 0.0005, -0.0003, -0.01)
-    n_intrinsic_views: int = 12         # close views (1-2.5 m) for the intrinsic calibration
+    n_intrinsic_views: int = 15         # close views (board filling 45-90 % of the width)
     render_images: bool = True
     supersample: int = 3
     lidar_height: float = 1.8           # ground is this far below the LiDAR
@@ -340,13 +340,13 @@ def _intrinsic_pose(rng: np.random.Generator, cfg: CalibScenarioConfig) -> np.nd
     """Close board views spread over the image (corners included) for distortion coverage."""
     board = cfg.board
     # distance at which the plate fills 35-75 % of the image width
-    fill = rng.uniform(0.35, 0.75)
+    fill = rng.uniform(0.45, 0.9)
     r = cfg.fx * board.plate_size[0] / (fill * cfg.width)
     u = rng.uniform(0.15, 0.85) * cfg.width
     v = rng.uniform(0.15, 0.85) * cfg.height
     ray = np.array([(u - cfg.cx) / cfg.fx, (v - cfg.cy) / cfg.fy, 1.0])
     centre = r * ray / np.linalg.norm(ray)
-    R = _rot("x", np.radians(rng.uniform(-35, 35))) @ _rot("y", np.radians(rng.uniform(-35, 35))) \
+    R = _rot("x", np.radians(rng.uniform(-50, 50))) @ _rot("y", np.radians(rng.uniform(-50, 50))) \
         @ _rot("z", np.radians(rng.uniform(-20, 20)))
     return make_T(R, centre - R @ board.plate_centre())
 

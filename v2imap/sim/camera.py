@@ -159,10 +159,10 @@ def _shade(caster: RayCaster, origin: np.ndarray, d_world: np.ndarray,
     sun = np.asarray(opts.sun_dir, dtype=np.float64)
     sun /= np.linalg.norm(sun)
     n = hits.normal
-    # face the normal towards the camera: meshes need no consistent winding
-    flip = np.einsum("ij,ij->i", n, d_world) > 0
-    n = np.where(flip[:, None], -n, n)
-    lambert = np.clip(n @ sun, 0.0, 1.0)
+    # the normal turned towards the camera (meshes need no consistent winding):
+    # n' = -sign(n . d) n, so n' . sun = -sign(n . d) (n . sun)
+    facing = -np.sign(np.einsum("ij,ij->i", n, d_world))
+    lambert = np.clip(facing * (n @ sun), 0.0, 1.0)
     light = opts.ambient + opts.diffuse * lambert
     rgb = albedo * light[:, None]
     miss = ~hits.hit
@@ -183,7 +183,8 @@ def render_image(scene: Scene | RayCaster, camera: CameraModel, T_world_camera: 
     W, H = int(camera.width), int(camera.height)
     R, t = np.asarray(T_world_camera)[:3, :3], np.asarray(T_world_camera)[:3, 3]
     d_cam = pixel_rays(camera)
-    rgb, mesh_index, depth = _shade(caster, t, d_cam @ R.T, opts)
+    # einsum, not ``@``: numpy's (N,3)@(3,3) goes through BLAS and is ~10x slower here
+    rgb, mesh_index, depth = _shade(caster, t, np.einsum("ij,kj->ik", d_cam, R), opts)
     img = rgb.reshape(H, W, 3)
     ids = mesh_index.reshape(H, W)
     if opts.aa > 1:
@@ -207,7 +208,7 @@ def render_image(scene: Scene | RayCaster, camera: CameraModel, T_world_camera: 
             ou, ov = np.meshgrid(off, off)
             ou, ov = ou.ravel(), ov.ravel()
             uv = np.stack([(uu[:, None] + ou[None]).ravel(), (vv[:, None] + ov[None]).ravel()], axis=1)
-            sub, _, _ = _shade(caster, t, pixel_rays(camera, uv) @ R.T, opts)
+            sub, _, _ = _shade(caster, t, np.einsum("ij,kj->ik", pixel_rays(camera, uv), R), opts)
             img[vv, uu] = sub.reshape(len(vv), s * s, 3).mean(axis=1)
     out = (img * 255.0).astype(np.float32)
     if rng is not None and opts.noise_sigma > 0:

@@ -162,5 +162,5 @@ def deskew_scan(scan: Scan, T_world_start: np.ndarray, T_world_end: np.ndarray,
     R, t = sweep_poses(np.asarray(T_world_start, float), np.asarray(T_world_end, float), frac)
     world = np.einsum("nij,nj->ni", R, scan.points_xyz) + t
     T0 = np.asarray(T_world_start, float)
-    local = (world - T0[:3, 3]) @ T0[:3, :3]
+    local = np.einsum("ij,jk->ik", world - T0[:3, 3], T0[:3, :3])
     return Scan(local, scan.stamp_ns, scan.frame_id, dict(scan.fields))

@@ -46,7 +46,7 @@ from .lidar import simulate_sweep
 from .scene import static_scene_points
 from .traffic import Scenario, build_scenario
 
-__all__ = ["SimulateConfig", "TOPICS", "CALIB_TOPICS", "simulate", "simulate_intersection",
+__all__ = ["SimulateConfig", "TOPICS", "CALIB_TOPICS", "simulate", "simulate_intersection", "frame_rng",
            "simulate_calibration_recording", "bag_path", "SCENARIOS", "BAG_NAME"]
 
 log = logging.getLogger("v2imap")
@@ -105,7 +105,9 @@ def bag_path(out: Path, fmt: str) -> Path:
     return out / (f"{BAG_NAME}.bag" if fmt == "ros1" else BAG_NAME)
 
 
-def _rng(seed: int, frame: int, stream: int) -> np.random.Generator:
+def frame_rng(seed: int, frame: int, stream: int) -> np.random.Generator:
+    """The random stream of one (frame, sensor) of a recording: 0 roadside LiDAR, 1 vehicle
+    LiDAR, 10 + k the cameras."""
     # one independent stream per (frame, sensor): the order of work does not change the output
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(frame), int(stream), 77]))
 
@@ -169,7 +171,7 @@ def simulate_intersection(cfg: SimulateConfig, out: Path, *,
                 scene = scn.scene_at(st, exclude_track_ids=(ego,) if rig_name == "vehicle" else ())
                 T0 = scn.T_world_lidar(rig_name, st)
                 T1 = scn.T_world_lidar(rig_name, st + period) if rig_name == "vehicle" else None
-                sweep = simulate_sweep(scene, T0, rig.lidar_model, _rng(cfg.seed, i, k), stamp_ns=st,
+                sweep = simulate_sweep(scene, T0, rig.lidar_model, frame_rng(cfg.seed, i, k), stamp_ns=st,
                                        T_world_lidar_end=T1, frame_id=rig.lidar_frame)
                 t1 = time.perf_counter()
                 truth = sensor_truth(scn, rig_name, st, scene, sweep=sweep, camera=cams[rig_name])
@@ -187,7 +189,7 @@ def simulate_intersection(cfg: SimulateConfig, out: Path, *,
                     t0 = time.perf_counter()
                     cam = cams[rig_name]
                     render = render_image(scene, cam, scn.T_world_camera(rig_name, st),
-                                          options=render_opts, rng=_rng(cfg.seed, i, 10 + k))
+                                          options=render_opts, rng=frame_rng(cfg.seed, i, 10 + k))
                     t1 = time.perf_counter()
                     truth_c = truth
                     writer.write_image(TOPICS[(rig_name, "image")], render.image, st, cam.frame_id, "rgb8")

@@ -68,7 +68,7 @@ class SceneMesh:
         if self._identity:
             return points_world
         R, t = self.T_world_local[:3, :3], self.T_world_local[:3, 3]
-        return (points_world - t) @ R
+        return np.einsum("ij,jk->ik", points_world - t, R)  # (p - t) @ R without BLAS overhead
 
     def colors_at(self, points_world: np.ndarray) -> np.ndarray:
         """(N,3) rgb in [0,1] of surface points."""
@@ -94,6 +94,9 @@ class SceneMesh:
     def area(self) -> float:
         v = self.vertices[self.triangles]
         return float(0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1).sum())
+
+
+_FLATTEN_TRIANGLES = 200_000
 
 
 class Scene:
@@ -123,8 +126,14 @@ class Scene:
         if self._caster is None:
             from .raycast import RayCaster
 
-            base = self.base.caster() if self.base is not None else None
-            self._caster = RayCaster(self.own_meshes, base=base)
+            if self.base is None:
+                self._caster = RayCaster(self.own_meshes)
+            elif sum(len(m.triangles) for m in self.base.meshes) <= _FLATTEN_TRIANGLES:
+                # a small base is cheaper to rebuild with the extra meshes (milliseconds) than
+                # to cast twice and merge the nearest hits on every ray
+                self._caster = RayCaster(self.meshes)
+            else:
+                self._caster = RayCaster(self.own_meshes, base=self.base.caster())
         return self._caster
 
     def __len__(self) -> int:

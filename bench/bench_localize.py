@@ -1,0 +1,136 @@
+"""Benchmark of ``v2imap localize`` against the issue's goals, on held-out simulator seeds.
+
+* Global initialization: random poses on the roads within 50 m of the intersection centre,
+  any heading; correct = within 0.2 m and 1 deg; time per trial.
+* Tracking: APE (translation RMSE, rotation RMSE) over a drive, frames/s of the tracking
+  frames, and its ratio to a bare ``ndt_align`` per frame from the true pose measured in the
+  same run (the baseline: no deskew, no gates, no prediction).
+* Recovery: a 10-frame dropout and a 3 m / 20 deg kidnap: frames until the pose is within
+  10 cm again.
+* Real data: the HDL-32E pair (second scan localized in a map of the first, no initial pose).
+
+Usage: python bench/bench_localize.py [--seeds 3 4] [--trials 30] [--frames 60] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, nargs="+", default=[3, 4])
+    ap.add_argument("--trials", type=int, default=30)
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", default=None, help="also write the results here")
+    args = ap.parse_args()
+    os.environ.setdefault("NUMBA_NUM_THREADS", str(args.threads))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+    import numpy as np
+
+    from v2imap.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg
+    from v2imap.maps import ndt
+    from v2imap.maps.demo_localize import simulated_world
+    from v2imap.maps.localize import LocalizationMap, Localizer, localize_scans, prepare_scan
+    from v2imap.sim import VLP16, simulate_scan
+
+    def err(T, G):
+        return float(np.linalg.norm(T[:3, 3] - G[:3, 3])), rotation_angle_deg(invert_T(G) @ T)
+
+    out: dict = {"threads": args.threads, "seeds": {}}
+    for seed in args.seeds:
+        w = simulated_world(seed, args.frames)
+        t = time.perf_counter()
+        lmap = LocalizationMap.build(w.map_points)
+        build_s = time.perf_counter() - t
+        r: dict = {"map_points": len(w.map_points), "map_build_s": round(build_s, 3)}
+        # --- global initialization
+        loc = Localizer(lmap)
+        rng = np.random.default_rng(100 + seed)
+        hw = w.scenario.layout.half_width
+        caster = w.scenario.scene.caster()
+        ok, times = 0, []
+        for _ in range(args.trials):
+            while True:
+                along, across = rng.uniform(-50, 50), rng.uniform(-hw + 1, hw - 1)
+                x, y = (along, across) if rng.random() < 0.5 else (across, along)
+                if math.hypot(x, y) <= 50:
+                    break
+            Tw = T_from_xyzrpy(x, y, 1.65, 0, 0, rng.uniform(-math.pi, math.pi))
+            G = invert_T(w.T_world_map) @ Tw
+            scan = simulate_scan(caster, Tw, VLP16, rng)
+            t = time.perf_counter()
+            prep = prepare_scan(scan.points_xyz, loc.o, loc.rng)
+            best, _ = loc._pick(loc.search(prep), 0, global_=True)
+            times.append(time.perf_counter() - t)
+            if best is not None:
+                e, a = err(best.T_map_lidar, G)
+                ok += e < 0.2 and a < 1.0
+        r["init_correct"] = f"{ok}/{args.trials}"
+        r["init_s_median"] = round(float(np.median(times)), 3)
+        r["init_s_max"] = round(float(np.max(times)), 3)
+        # --- tracking from the automatic start
+        res = localize_scans(w.scans, lmap)
+        et, er = zip(*[err(f.T_map_lidar, G) for f, G in zip(res.frames, w.gt_T_map_lidar, strict=True)])
+        r["ape_t_rmse_m"] = round(math.sqrt(float(np.mean(np.square(et)))), 4)
+        r["ape_r_rmse_deg"] = round(math.sqrt(float(np.mean(np.square(er)))), 4)
+        r["states"] = res.state_counts()
+        r["tracking_fps"] = round(res.track_fps, 1)
+        # baseline: bare NDT per frame from the true pose, default engine options
+        opts = ndt.NdtOptions(coarse_to_fine=())
+        t = time.perf_counter()
+        for s, G in zip(w.scans, w.gt_T_map_lidar, strict=True):
+            pts = prepare_scan(s.points_xyz, loc.o).points_xyz
+            ndt.ndt_align(pts, lmap.ndt_map, init_T_target_source=G, options=opts)
+        base_fps = len(w.scans) / (time.perf_counter() - t)
+        r["bare_ndt_fps"] = round(base_fps, 1)
+        r["fps_ratio_vs_bare_ndt"] = round(res.track_fps / base_fps, 2)
+        # --- dropout and kidnap
+        n = len(w.scans)
+        k = n // 3
+        scans = list(w.scans)
+        for i in range(k, k + 10):
+            scans[i] = None
+        res_d = localize_scans(scans, lmap, stamps_ns=list(w.stamps_ns))
+        back = next((i - (k + 10) for i in range(k + 10, n)
+                     if err(res_d.frames[i].T_map_lidar, w.gt_T_map_lidar[i])[0] < 0.1), None)
+        r["dropout10_frames_to_recover"] = back
+        loc = Localizer(lmap)
+        frames = []
+        for i, s in enumerate(w.scans):
+            if i == k:
+                loc.perturb(T_from_xyzrpy(3 * math.cos(1.0), 3 * math.sin(1.0), 0, 0, 0, math.radians(20)))
+            frames.append(loc.process(s))
+        back = next((i - k for i in range(k, n) if err(frames[i].T_map_lidar, w.gt_T_map_lidar[i])[0] < 0.1), None)
+        r["kidnap_3m20deg_frames_to_recover"] = back
+        out["seeds"][seed] = r
+        print(json.dumps({seed: r}), flush=True)
+    # --- real HDL-32E pair
+    shared = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "hdl32_pair"
+    if shared.is_dir():
+        from v2imap.io.clouds import read_pcd
+
+        lmap = LocalizationMap.build(read_pcd(shared / "target.pcd").points_xyz)
+        t = time.perf_counter()
+        f = localize_scans([read_pcd(shared / "source.pcd")], lmap).frames[0]
+        ref = np.array([[0.999940395, 0.0107783535, -0.00173688447, 0.480848938],
+                        [-0.0107895471, 0.999920189, -0.0065701222, 0.11264015],
+                        [0.00166593073, 0.00658847066, 0.999976933, -0.0212911814], [0, 0, 0, 1]])
+        e, a = err(f.T_map_lidar, ref) if f.has_pose else (float("nan"), float("nan"))
+        out["hdl32_pair"] = {"state": f.state, "dt_m_vs_ndt_optimum": round(e, 4),
+                             "dr_deg_vs_ndt_optimum": round(a, 3), "s": round(time.perf_counter() - t, 3)}
+        print(json.dumps({"hdl32_pair": out["hdl32_pair"]}))
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
