@@ -12,7 +12,9 @@ Baselines are measured in the same run, in interleaved rounds, each library in i
 process through the anchors' harness ``py_anchors.py`` (two OpenMP runtimes in one process
 distort each other's timings, see the anchors' README): small_gicp GICP / VGICP (1 and 2
 threads) and Open3D ICP point-to-plane. PCL (pcl::NormalDistributionsTransform and ndt_omp)
-is not installed on this machine, so its rows are copied from REFERENCE.md and marked so.
+is not installed on this machine, so its rows are copied from REFERENCE.md and marked so;
+where it is, ``--extra`` (see ``extra_engine``) plugs this engine into the anchors' own
+``run_anchors.sh`` so it is timed in the same rounds as PCL and ndt_omp.
 
 Timings: ``median ms`` is the alignment call with the target structure prebuilt (our NdtMap
 with its coarse levels; small_gicp's KD-tree/covariances/voxel map), median over repeats,
@@ -114,7 +116,62 @@ def time_ours(src, m, opts, repeats, init=None):
     return statistics.median(ms), res
 
 
+def extra_engine(argv: list[str]) -> int:
+    """The anchors' ``run_anchors.sh`` EXTRA hook: ``bench_ndt.py --extra TAG [--repeats N]
+    [--max-iter N] [--init "16 numbers"]`` prints one harness JSON line per variant, so where
+    PCL is installed this engine is timed in the same rounds as PCL and ndt_omp:
+
+        EXTRA="$PWD/.venv/bin/python $PWD/bench/bench_ndt.py --extra" \\
+            ../shared/anchors/registration/run_anchors.sh TARGET SOURCE OUT
+    """
+    from scipy.spatial import cKDTree
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("tag")
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--max-iter", type=int, default=35)
+    ap.add_argument("--init", default=None)
+    ap.add_argument("--target", default=str(DATA / "target.pcd"))
+    ap.add_argument("--source", default=str(DATA / "source.pcd"))
+    a = ap.parse_args(argv)
+
+    def load(path):
+        p = read_cloud(path).points_xyz
+        return pcl_voxel(p[np.isfinite(p).all(1)], 0.1)
+
+    tgt, src = load(a.target), load(a.source)
+    init = np.eye(4) if not a.init else np.array([float(v) for v in a.init.split()]).reshape(4, 4)
+    tree = cKDTree(tgt)
+    for th in (1, 2):
+        opts = NdtOptions(max_iterations=a.max_iter, num_threads=th)
+        setup, align, r = [], [], None
+        for _ in range(max(1, a.repeats)):
+            t0 = time.perf_counter()
+            m = NdtMap.build(tgt, 1.0)
+            m.prepare(opts)
+            t1 = time.perf_counter()
+            r = ndt_align(src, m, init_T_target_source=init, options=opts)
+            t2 = time.perf_counter()
+            setup.append((t1 - t0) * 1e3)
+            align.append((t2 - t1) * 1e3)
+        moved = src @ r.T_target_source[:3, :3].T + r.T_target_source[:3, 3]
+        d, _ = tree.query(moved, k=1)
+        print(json.dumps({
+            "method": "v2imap_ndt_DIRECT7", "impl": "v2imap", "threads": th, "tag": a.tag,
+            "n_target": len(tgt), "n_source": len(src), "converged": bool(r.converged),
+            "fitness": float(np.mean(d * d)), "iterations": r.iterations,
+            "transform_probability": r.transform_probability, "nvtl": r.nvtl,
+            "median_ms": statistics.median(align), "min_ms": min(align),
+            "median_setup_ms": statistics.median(setup),
+            "median_total_ms": statistics.median([x + y for x, y in zip(setup, align, strict=True)]),
+            "repeats": a.repeats, "transform": r.T_target_source.tolist()}), flush=True)
+    return 0
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "--extra":
+        return extra_engine(argv[1:])
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=10)

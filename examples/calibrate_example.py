@@ -28,7 +28,7 @@ print(f"intrinsic RMS {intr.rms:.3f} px, fx {cam.fx:.2f} (true {scn.camera.fx:.2
 
 # 2. extrinsic from the image + scan pairs: the board is found in each scan automatically
 views = [ExtrinsicView(v.name, v.corners_px, v.scan) for v in scn.views]
-res = calibrate_extrinsic(views, cam, scn.board, ExtrinsicOptions(bootstrap=10),
+res = calibrate_extrinsic(views, cam, scn.board, ExtrinsicOptions(bootstrap=8),
                           intrinsic_rms_px=intr.rms, intrinsic_std=intr.std)
 score = score_against_truth(res.T_camera_lidar, res.extrinsic.sigma, scn.T_camera_lidar)
 s = res.summary

@@ -105,8 +105,15 @@ def test_calib_no_board_at_all_in_scan(calib_hdl32):
     scn = calib_hdl32
     scan = scn.views[0].scan
     ground_only = scan.select(scan.points_xyz[:, 2] < -1.5)
-    with pytest.raises(BoardNotFound, match="no plane of the board's size|no planar surface"):
+    with pytest.raises(BoardNotFound, match=r"^only surfaces much larger than the board \(ground, "
+                                            r"walls\) in the scan, nothing of the board's size "
+                                            r"1\.65×1\.35 m"):
         find_board_in_scan(ground_only, scn.board)
+    far_only = scan.select(scan.points_xyz[:, 0] > 10)      # the wall's edges, no board
+    with pytest.raises(BoardNotFound, match=r"^no plane of the board's size 1\.65×1\.35 m in the scan "
+                                            r"\(nearest planar patch [\d.]+×[\d.]+ m at [\d.]+ m\): "
+                                            r"check --board-size"):
+        find_board_in_scan(far_only, scn.board)
     with pytest.raises(BoardNotFound, match=r"only 0 points between"):
         find_board_in_scan(Scan(np.zeros((0, 3))), scn.board)
 

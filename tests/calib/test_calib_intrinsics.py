@@ -132,3 +132,32 @@ def test_calib_charuco_board_detected_with_ids():
     assert down[1] == pytest.approx(87.0, abs=1.0) and abs(down[0]) < 0.5
     miss = detect_board(np.full((480, 640), 200, np.uint8), board)
     assert not miss.found and miss.reason == "ChArUco board: only 0 corners found, need ≥ 6"
+
+
+def test_calib_blur_and_duplicate_checks(tmp_path, calib_small_rendered):
+    import cv2
+
+    from v2imap.calib.board import coverage_grid, find_duplicates, view_quality
+    from v2imap.calib.pipeline import BoardConfig, IntrinsicsJob, run_intrinsics_job
+
+    scn = calib_small_rendered
+    sharp = detect_board(scn.intrinsic_views[0].image, scn.board)
+    blurred = detect_board(cv2.GaussianBlur(scn.intrinsic_views[3].image, (0, 0), 4), scn.board)
+    assert sharp.sharpness < 3.5 < 8.0 < blurred.sharpness
+    files = []
+    for k, v in enumerate(scn.intrinsic_views[4:10]):
+        files.append(tmp_path / f"{k}.png")
+        cv2.imwrite(str(files[-1]), v.image)
+    files.append(tmp_path / "again.png")                       # the same pose once more
+    cv2.imwrite(str(files[-1]), scn.intrinsic_views[4].image)
+    files.append(tmp_path / "blurred.png")
+    cv2.imwrite(str(files[-1]), cv2.GaussianBlur(scn.intrinsic_views[3].image, (0, 0), 4))
+    s = run_intrinsics_job(IntrinsicsJob(output=str(tmp_path / "o"), board=BoardConfig("9x7", 0.15),
+                                         images=tuple(str(f) for f in files), overlays=False))
+    assert s["skipped"]["again"] == "duplicate of an earlier view (same board pose)"
+    assert s["skipped"]["blurred"].startswith("blurry: board edges ")
+    assert s["views_used"] == 6
+    q = [view_quality(sharp.corners, (640, 480))] * 2
+    assert find_duplicates(q) == [1]
+    grid = coverage_grid([sharp.corners], (640, 480))
+    assert grid.sum() == 63 and grid.shape == (6, 8)

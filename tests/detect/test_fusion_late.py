@@ -45,9 +45,15 @@ def test_confidence_policy():
     by_src = {b.extra["source"]: b for b in out}
     both = by_src["both"]
     assert both.score == pytest.approx(1 - 0.4 * 0.1)                 # probabilistic OR
-    np.testing.assert_allclose(both.center_xyz[:2], [10.2, 0.1])       # "max": the roadside box
-    assert by_src["vehicle"].score == pytest.approx(0.5)                # unconfirmed, kept
+    np.testing.assert_allclose(both.center_xyz[:2], [10.2, 0.1])       # the roadside box
+    assert by_src["vehicle"].score == pytest.approx(0.5)                # no roadside position given
     assert by_src["roadside"].score == pytest.approx(0.7 * 0.8)        # roadside only, scaled
+    # the roadside sensor 20 m away saw nothing at (30, 0): the vehicle's box is halved
+    out, _ = fuse_boxes(veh, rs, FusionOptions(), roadside_xy=np.array([40.0, 10.0, 5.0]))
+    assert next(b for b in out if b.extra["source"] == "vehicle").score == pytest.approx(0.25)
+    out, _ = fuse_boxes(veh, rs, FusionOptions(geometry="max"))
+    np.testing.assert_allclose(next(b for b in out if b.extra["source"] == "both").center_xyz[:2],
+                               [10.2, 0.1])                             # the higher score: roadside
     out, _ = fuse_boxes(veh, rs, FusionOptions(geometry="weighted"))
     both = next(b for b in out if b.extra["source"] == "both")
     np.testing.assert_allclose(both.center_xyz[0], (0.6 * 10 + 0.9 * 10.2) / 1.5)

@@ -389,3 +389,26 @@ def test_hdl32_pair_optimum_and_basin(shared_data):
         assert rp.converged, rp.reason
         dt, dr = err(rp.T_target_source, r.T_target_source)
         assert dt <= 0.02 and dr <= 0.1
+
+
+def test_line_search_does_not_stop_early(pair):
+    """The line search must not stop short (NDT_NOTES §5/§9, PCL's 0.21 m): plain Newton
+    steps without it, started where the line-searched run ended, stay there."""
+    m, world_src = pair
+    T_true = T_from_xyzrpy(1.2, -0.6, 0.05, 0.0, 0.0, np.radians(6))
+    src = transform_points(invert_T(T_true), world_src[::2])
+    on = ndt_align(src, m, options=NdtOptions(line_search=True))
+    assert on.converged, on.reason
+    off = ndt_align(src, m, init_T_target_source=on.T_target_source,
+                    options=NdtOptions(line_search=False, coarse_to_fine=()))
+    assert off.converged and off.iterations <= 3, off.reason
+    dt, dr = err(on.T_target_source, off.T_target_source)
+    assert dt < 1e-3 and dr < 0.005
+
+
+def test_correction_beyond_the_basin_is_not_convergence(pair):
+    m, world_src = pair
+    src = transform_points(invert_T(T_from_xyzrpy(0.4, 0.0, 0.0, 0.0, 0.0, 0.0)), world_src[::2])
+    r = ndt_align(src, m, options=NdtOptions(max_correction=0.1))
+    assert r.step_converged and not r.converged
+    assert r.reason.startswith("moved 0.40 m / 0.0 deg from the initial guess, beyond the NDT basin")

@@ -133,3 +133,21 @@ def test_rendered_checkerboard_corners_are_found_sub_pixel():
     # OpenCV may start from either end of the grid
     err = min(np.linalg.norm(corners - true, axis=1).mean(), np.linalg.norm(corners[::-1] - true, axis=1).mean())
     assert err < 0.1, err
+
+
+def test_layered_and_flat_casting_agree(monkeypatch, small_scenario):
+    import v2imap.sim.scene as scene_mod
+
+    scn = small_scenario
+    st = int(scn.stamps_ns[0])
+    d = np.random.default_rng(0).normal(size=(20000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    origin = scn.roadside_T_world_lidar(st)[:3, 3]
+    flat = scn.scene_at(st).caster().cast(origin, d)
+    monkeypatch.setattr(scene_mod, "_FLATTEN_TRIANGLES", -1)
+    layered_scene = scn.scene_at(st)
+    caster = layered_scene.caster()
+    assert caster.base is not None
+    layered = caster.cast(origin, d)
+    assert np.array_equal(flat.mesh_index, layered.mesh_index)
+    assert np.allclose(flat.t[flat.hit], layered.t[layered.hit], atol=1e-5)

@@ -313,6 +313,7 @@ def find_board_in_scan(scan: Scan, board: BoardSpec, options: ExtrinsicOptions =
     candidates: list[tuple[float, LidarBoard]] = []
     too_few_rings: list[tuple[int, float, bool]] = []
     wrong_size: list[tuple[float, float, float]] = []
+    n_large = 0
     for lab in order:
         if counts[lab] < options.min_points:
             break
@@ -321,6 +322,7 @@ def find_board_in_scan(scan: Scan, board: BoardSpec, options: ExtrinsicOptions =
         centre = np.median(p, axis=0)
         ext = np.linalg.norm(p - centre, axis=1)
         if np.percentile(ext, 90) > 3.0 * diag:
+            n_large += 1
             continue          # a large surface (ground, wall), not a board on a stand
         inl = _ransac_plane(p, options.plane_threshold, rng)
         if inl.sum() < options.min_points:
@@ -381,7 +383,11 @@ def find_board_in_scan(scan: Scan, board: BoardSpec, options: ExtrinsicOptions =
         raise BoardNotFound(f"no plane of the board's size {W:.2f}×{H:.2f} m in the scan (nearest "
                             f"planar patch {long_:.2f}×{short:.2f} m at {r_c:.1f} m): check "
                             "--board-size and that nothing touches the board")
-    raise BoardNotFound(f"no planar surface with ≥ {options.min_points} points in the scan: is "
+    if n_large:
+        raise BoardNotFound(f"only surfaces much larger than the board (ground, walls) in the "
+                            f"scan, nothing of the board's size {W:.2f}×{H:.2f} m: is the board in the LiDAR's view "
+                            f"(within {options.max_range:g} m) and clear of walls and other objects?")
+    raise BoardNotFound(f"no surface with ≥ {options.min_points} points in the scan: is "
                         "the board within range and facing the LiDAR?")
 
 

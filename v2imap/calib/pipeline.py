@@ -212,6 +212,17 @@ def run_intrinsics_job(job: IntrinsicsJob, *, progress: Progress = _noop_progres
     report = intrinsics_report(res, board, detections=[{k: v for k, v in d.items()
                                                         if k not in ("corners", "ids")} for d in dets],
                                coverage=cover, duplicates=duplicates, blurry=blurry)
+    warnings = []
+    if report["coverage_empty_cells"] > 0.25 * cover.size:
+        warnings.append(f"{report['coverage_empty_cells']} of {cover.size} image cells hold no board "
+                        "corner (see coverage.png): add views with the board near the image edges "
+                        "and corners, where distortion is otherwise extrapolated")
+    if len(res.rejected):
+        warnings.append(f"{len(res.rejected)} outlier view(s) rejected: "
+                        + ", ".join(f"{r['view']} ({r['rms_px']:.2f} px)" for r in res.rejected))
+    report["warnings"] = warnings
+    for w in warnings:
+        log.warning("%s", w)
     write_ros_camera_info(out / "camera_info.yaml", res.camera)
     write_opencv_yaml(out / "opencv.yaml", res.camera, rms=res.rms, extra={
         "nframes": int(res.used.sum()), "board_width": board.cols, "board_height": board.rows,
@@ -240,7 +251,8 @@ def run_intrinsics_job(job: IntrinsicsJob, *, progress: Progress = _noop_progres
         "views_rejected": report["views_rejected"], "views_skipped": report["views_skipped"],
         "rms_px": res.rms, "fx": res.camera.fx, "fy": res.camera.fy, "cx": res.camera.cx,
         "cy": res.camera.cy, "dist": res.camera.dist, "model": res.camera.model, "std": res.std,
-        "coverage_empty_cells": report["coverage_empty_cells"],
+        "coverage_empty_cells": report["coverage_empty_cells"], "warnings": warnings,
+        "skipped": {d["view"]: d["reason"] for d in dets if not d["found"]},
         "timings": {"total_s": round(time.perf_counter() - t0, 3)},
         "outputs": ["camera_info.yaml", "opencv.yaml", "colmap_cameras.txt", "report.json"],
         "pictures": [str(p.relative_to(out)) for p in pictures],

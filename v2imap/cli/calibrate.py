@@ -120,8 +120,8 @@ def intrinsics_cmd(images, bag, topic, board, square, charuco, marker, dictionar
     rows = [[n, "used" if u else "rejected", float(e)] for n, u, e in
             zip(res.view_names, res.used, res.per_view_rms, strict=False)]
     print_table("views", ["view", "status", "RMS px"], rows)
-    for v in summary["views_skipped"]:
-        click.echo(f"skipped {v}")
+    for v, reason in summary["skipped"].items():
+        click.echo(f"skipped {v}: {reason}", err=True)
     s = res.std
     click.echo(f"RMS {res.rms:.4f} px over {int(res.used.sum())} views; fx {res.camera.fx:.2f} ± "
                f"{s['fx']:.2f}, fy {res.camera.fy:.2f} ± {s['fy']:.2f}, cx {res.camera.cx:.2f} ± "

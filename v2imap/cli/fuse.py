@@ -21,9 +21,14 @@ __all__ = ["command"]
               help="Association: Hungarian on BEV IoU or on centre distance.")
 @click.option("--min-iou", type=float, default=0.1, show_default=True)
 @click.option("--max-distance", type=float, default=3.0, show_default=True, help="metres, --match distance.")
-@click.option("--geometry", type=click.Choice(["max", "weighted", "vehicle"]), default="max",
-              show_default=True, help="Box of a matched pair: the higher-scored one, the "
-                                      "score-weighted mean, or the vehicle's.")
+@click.option("--geometry", type=click.Choice(["roadside", "max", "weighted", "vehicle"]),
+              default="roadside", show_default=True,
+              help="Box of a matched pair: the roadside's, the higher-scored one, the "
+                   "score-weighted mean, or the vehicle's.")
+@click.option("--roadside-coverage", type=float, default=50.0, show_default=True, metavar="M",
+              help="Vehicle-only boxes within M metres of the roadside sensor, which did not "
+                   "report them, get --unconfirmed-scale (0 disables).")
+@click.option("--unconfirmed-scale", type=float, default=0.5, show_default=True)
 @click.option("--roadside-only-scale", type=float, default=0.8, show_default=True,
               help="Score factor of roadside boxes the vehicle did not see itself.")
 @click.option("--pairing", type=click.Choice(["latest", "nearest"]), default="latest", show_default=True,
@@ -35,7 +40,8 @@ __all__ = ["command"]
 @output_option(help="Output folder (fused labels/, received/, fusion.csv, summary.json).")
 @force_option
 def command(vehicle: str, roadside: str, vehicle_poses: str, roadside_pose: str | None, match: str,
-            min_iou: float, max_distance: float, geometry: str, roadside_only_scale: float,
+            min_iou: float, max_distance: float, geometry: str, roadside_coverage: float,
+            unconfirmed_scale: float, roadside_only_scale: float,
             pairing: str, max_gap_ms: float, no_compensation: bool, nearest_pose: bool,
             output: str, force: bool) -> None:
     """Bring roadside boxes into the vehicle frame at each vehicle stamp and fuse them with
@@ -46,6 +52,8 @@ def command(vehicle: str, roadside: str, vehicle_poses: str, roadside_pose: str 
     config = FuseConfig(vehicle=vehicle, roadside=roadside, vehicle_poses=vehicle_poses,
                         roadside_pose=roadside_pose, output=output, match=match, min_iou=min_iou,
                         max_distance=max_distance, geometry=geometry,
+                        roadside_coverage_m=roadside_coverage,
+                        unconfirmed_vehicle_scale=unconfirmed_scale,
                         roadside_only_scale=roadside_only_scale, pairing=pairing,
                         max_stamp_gap_ms=max_gap_ms, interpolate_pose=not nearest_pose,
                         latency_compensation=not no_compensation, force=force)

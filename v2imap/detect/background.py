@@ -479,7 +479,7 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
         # the roof was not seen (far, or hidden behind another vehicle): the prior height
         # is a better guess than the highest visible point
         height = CLASS_PRIORS["Car"].height
-    if options.complete_partial and label in ("Car", "Van", "Truck"):
+    if options.complete_partial and label in ("Car", "Van"):
         prior = CLASS_PRIORS[label]
         front_view = ext1 < prior.width + 0.35 and ext2 < 1.0
         # Candidate completions: both headings where the visible extents fit the class, and
@@ -494,7 +494,7 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
                 a1, b1, a2, b2 = min2, max2, -max1, -min1
             else:
                 t, a1, b1, a2, b2 = theta, min1, max1, min2, max2
-            if (b1 - a1) > prior.length + (3.0 if label == "Truck" else 0.4) or (b2 - a2) > prior.width + 0.4:
+            if (b1 - a1) > prior.length + 0.4 or (b2 - a2) > prior.width + 0.4:
                 continue
             f1 = np.array([np.cos(t), np.sin(t)])
             f2 = np.array([-np.sin(t), np.cos(t)])

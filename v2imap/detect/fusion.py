@@ -17,11 +17,14 @@ Chain per vehicle frame at stamp ``t_v``:
 5. the **confidence policy** (``FusionOptions``):
    * matched pair: both sensors saw the object; the fused score is the probabilistic OR
      ``1 - (1 - s_v)(1 - s_r)`` (two independent detections agreeing are more likely right
-     than either), the geometry is the score-weighted mean of the two boxes
-     (``geometry="weighted"``; ``"vehicle"`` keeps the vehicle's box, DAIR's "main" trust),
-     the yaw and label of the higher-scored box (``geometry="max"``, the default, takes the
-     whole higher-scored box: DAIR's "max" trust);
-   * vehicle-only box: kept with its own score;
+     than either); the geometry is the roadside box (``geometry="roadside"``, the default:
+     the mast-mounted sensor sees whole vehicles from above, the vehicle mostly one face;
+     measured +8 AP over ``"max"``), or the higher-scored box (``"max"``, DAIR's "max"
+     trust), the score-weighted mean (``"weighted"``), or the vehicle's (``"vehicle"``,
+     DAIR's "main"); the label of the higher-scored box;
+   * vehicle-only box: kept with its own score, times ``unconfirmed_vehicle_scale`` (0.5)
+     when it lies within ``roadside_coverage_m`` (50 m) of the roadside sensor, which looks
+     at that place from above and reported nothing there;
    * roadside-only box: kept with ``score × roadside_only_scale`` (DAIR-V2X uses 0.4;
      we default to 0.8 because a roadside box survived a map-based detector and a pose
      chain the localizer validated), but dropped when its centre is farther than
@@ -70,8 +73,8 @@ class FusionOptions:
     match: str = "iou"                    # "iou" (BEV IoU) or "distance" (centre distance)
     min_iou: float = 0.1                  # a pair with less BEV IoU is not a match
     max_distance: float = 3.0             # metres, for match="distance"
-    geometry: str = "max"                 # matched pairs: the "max"-scored box, the score-
-                                          # "weighted" mean, or the "vehicle" box
+    geometry: str = "roadside"            # matched pairs: the "roadside" box, the "max"-scored
+                                          # one, the score-"weighted" mean, or the "vehicle" box
     roadside_only_scale: float = 0.8
     max_roadside_range: float = 100.0     # roadside boxes farther from the vehicle are dropped
     pairing: str = "latest"               # "latest" roadside frame at/before t_v, or "nearest"
@@ -80,14 +83,15 @@ class FusionOptions:
     latency_compensation: bool = True
     track_max_distance: float = 3.0       # metres between frames for the velocity tracker
     max_speed: float = 25.0               # m/s; faster track steps are association errors
-    roadside_coverage_m: float = 0.0      # >0: vehicle-only boxes this close to the roadside
-    unconfirmed_vehicle_scale: float = 1.0  # sensor, which did not see them, get score x this
+    roadside_coverage_m: float = 50.0     # vehicle-only boxes this close to the roadside sensor
+    unconfirmed_vehicle_scale: float = 0.5  # (which did not report them) get score x this
 
     def __post_init__(self) -> None:
         if self.match not in ("iou", "distance"):
             raise UsageError(f"match must be 'iou' or 'distance', not {self.match!r}")
-        if self.geometry not in ("weighted", "vehicle", "max"):
-            raise UsageError(f"geometry must be 'weighted', 'vehicle' or 'max', not {self.geometry!r}")
+        if self.geometry not in ("weighted", "vehicle", "max", "roadside"):
+            raise UsageError("geometry must be 'max', 'weighted', 'vehicle' or 'roadside', "
+                             f"not {self.geometry!r}")
         if self.pairing not in ("latest", "nearest"):
             raise UsageError(f"pairing must be 'latest' or 'nearest', not {self.pairing!r}")
 
@@ -145,6 +149,8 @@ def _merge_pair(v: Box3D, r: Box3D, options: FusionOptions) -> Box3D:
         centre, size, yaw = v.center_xyz, v.size_lwh, v.yaw
     elif options.geometry == "max":
         centre, size, yaw = best.center_xyz, best.size_lwh, best.yaw
+    elif options.geometry == "roadside":
+        centre, size, yaw = r.center_xyz, r.size_lwh, r.yaw
     else:
         wv, wr = max(v.score, 1e-6), max(r.score, 1e-6)
         centre = (wv * v.center_xyz + wr * r.center_xyz) / (wv + wr)

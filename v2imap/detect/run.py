@@ -305,7 +305,9 @@ class FuseConfig:
     match: str = "iou"
     min_iou: float = 0.1
     max_distance: float = 3.0
-    geometry: str = "max"
+    geometry: str = "roadside"
+    roadside_coverage_m: float = 50.0
+    unconfirmed_vehicle_scale: float = 0.5
     roadside_only_scale: float = 0.8
     pairing: str = "latest"
     max_stamp_gap_ms: float = 300.0
@@ -364,6 +366,8 @@ def run_fuse(config: FuseConfig) -> FuseOutcome:
     options = FusionOptions(match=config.match, min_iou=config.min_iou,
                             max_distance=config.max_distance, geometry=config.geometry,
                             roadside_only_scale=config.roadside_only_scale, pairing=config.pairing,
+                            roadside_coverage_m=config.roadside_coverage_m,
+                            unconfirmed_vehicle_scale=config.unconfirmed_vehicle_scale,
                             max_stamp_gap_ns=int(config.max_stamp_gap_ms * 1e6),
                             interpolate_pose=config.interpolate_pose,
                             latency_compensation=config.latency_compensation)

@@ -1262,6 +1262,9 @@ def build_map_job(job: BuildMapJob, *, progress: Callable[[int, int | None], Non
     for spec in job.inputs:
         for f in (spec.path, *spec.more_files):
             _kind(Path(f))  # fail fast on a missing/unknown input, before touching MAPDIR
+    if (not job.force and not job.resume and (Path(job.output) / "checkpoint").exists()):
+        raise UsageError(f"{job.output} holds an unfinished run: pass --resume to continue or "
+                         "--force to restart")
     out = prepare_output_dir(job.output, force=job.force, resume=job.resume,
                              inputs=[f for i in job.inputs for f in (i.path, *i.more_files)])
     fp = job.fingerprint()
@@ -1282,8 +1285,6 @@ def build_map_job(job: BuildMapJob, *, progress: Callable[[int, int | None], Non
             progress_by_input = list(meta["progress"])
             resumed_from = builder.frames_seen
             log.info("resuming at frame %d", resumed_from)
-    elif not job.force and (out / "checkpoint").exists():
-        raise UsageError(f"{out} holds an unfinished run: pass --resume to continue or --force to restart")
     if builder is None:
         inits = [_init_matrix(s) for s in job.inputs]
         builder = MapBuilder(job.options, origin=job.origin, T_map_first=inits[0])

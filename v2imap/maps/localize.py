@@ -124,6 +124,7 @@ class LocalizeOptions:
     transformation_epsilon: float = 0.005  # m: Newton step that counts as converged
     rotation_epsilon: float = 0.0005       # rad
     deskew: bool = True                   # undo motion within the sweep (per-point time)
+    forward_motion_start: bool = True     # first velocity guess: along the LiDAR x axis only
     # health gates
     min_nvtl: float = 0.2                 # absolute NVTL floor (max is 2.2 at 1 m)
     nvtl_ratio: float = 0.7               # ... and vs the median of the last accepted frames
@@ -916,6 +917,11 @@ class Localizer:
                     # the two poses, re-align both, repeat until the velocity settles (the
                     # un-deskewed first estimates are biased differently).
                     s0, f0 = self._init_pending
+                    # Start from the motion a car can make (along the LiDAR's x axis, turning
+                    # about z): the un-deskewed pair often implies a sideways slide, and
+                    # iterating from there can settle on a self-consistent wrong pair.
+                    if self.o.forward_motion_start:
+                        self.velocity = self.velocity * np.array([1.0, 0, 0, 0, 0, 1.0])
                     for _ in range(4):
                         self._redo_with_deskew(s0, f0)
                         self._redo_with_deskew(scan, fr)

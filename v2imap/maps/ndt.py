@@ -3,7 +3,7 @@ map building and localization.
 
 API
 ---
-``NdtMap.build(points_xyz, resolutions, *, min_points_per_voxel=6, eigenvalue_ratio=0.01)``
+``NdtMap.build(points_xyz, resolutions, *, min_points_per_voxel=6, eigenvalue_ratio=0.01, grid_origin=...)``
     Voxel Gaussians of a target cloud at one or more resolutions (metres). Built once and
     reused; ``add_points(points_xyz)`` extends it incrementally (running sums per voxel, only
     touched voxels recomputed). Coarser resolutions that are integer multiples of a built one
@@ -67,7 +67,15 @@ Convergence and health, one documented test each:
   (solution remapping, Zhang, Kaess & Singh 2016): the pose keeps its coarse-level value
   there instead of wandering along a flat score, and ``covariance`` shows how little is known.
 
+Timings (``timings_ms``): ``align_ms`` the optimisation and final figures; ``levels_ms`` the
+coarse levels derived in this call (0 after ``NdtMap.prepare``); :func:`register_clouds` adds
+``voxel_ms`` and ``map_build_ms``.
+
 Reductions are in fixed chunks summed in order, so results do not depend on ``num_threads``.
+Known limit: scan-to-scan registration of one sweep against another of the same spinning
+sensor matches ring patterns on the ground as much as geometry; on the simulated roadside
+pole a 0.03° mount tilt came out as 2-4 cm of translation at 1 m (2 cm at 0.5 m). Aligning
+to a map of several sweeps (what the map builder does) or to the static scene does not show it.
 """
 
 from __future__ import annotations

@@ -119,7 +119,13 @@ def evaluate_trajectory(est: Trajectory, gt: Trajectory, *, options: EvalOptions
         raise InputError(f"only {ref.num_poses} pose(s) matched in time: need at least 2 to compare")
     T_align = np.eye(4)
     if options.align:
-        r, t, _s = estimate.align(ref, correct_scale=False)
+        from evo.core.geometry import GeometryException
+
+        try:
+            r, t, _s = estimate.align(ref, correct_scale=False)
+        except GeometryException:
+            raise InputError("the matched positions lie on a line or a point: Umeyama alignment "
+                             "is undetermined; give the frame relation instead of --align") from None
         T_align[:3, :3] = r
         T_align[:3, 3] = t
     data = (ref, estimate)

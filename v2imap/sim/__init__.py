@@ -39,9 +39,16 @@ Generic pieces (any scene, e.g. the calibration helper's checkerboard room):
 * ``deskew_scan(scan, T_world_start, T_world_end, period_ns)``: points of a moving sensor's
   sweep into its frame at the sweep start (exact with ground-truth poses).
 
-Ground truth per sensor: :mod:`v2imap.sim.groundtruth` (boxes in the sensor frame with
-occlusion 0–3 from the ray-cast visible fraction of each object's surface, camera truncation
-and 2D boxes). Writing a recording + ground truth folder: :func:`v2imap.sim.recording.simulate`.
+Ground truth per sensor: ``v2imap.sim.groundtruth.sensor_truth(scn, "roadside" | "vehicle",
+stamp_ns, scene, sweep=, camera=) -> SensorTruth`` with ``lidar_boxes`` (LiDAR frame, occlusion
+0–3 from the ray-cast visible fraction of each object's surface, ``extra["num_points"]``,
+``extra["visible_fraction"]``) and ``camera_boxes`` (truncation, ``bbox_2d``, camera occlusion).
+
+Recordings on disk: ``v2imap.sim.recording.simulate(SimulateConfig(...), out)`` writes the bag
+and ``ground_truth/`` (layout in that module's docstring and in the README);
+``recording.frame_rng(seed, frame, stream)`` is the noise stream of each (frame, sensor), so a
+frame of a recording can be regenerated in memory. ``scale_camera(camera, w, h)`` gives the
+same lens on a binned sensor (the recordings' default is 960×540 of the 1920×1080 camera).
 
 Conventions: world frame x east, y north, z up, origin at the centre of the crossing, road at
 z = 0. LiDAR frames x forward, y left, z up; camera frames optical (x right, y down, z forward).

@@ -34,7 +34,8 @@ def run(ctx: DemoContext) -> StageResult:
         "objects": summary["objects"],
         "roadside pts/scan": summary["points_per_scan"]["roadside"],
         "vehicle pts/scan": summary["points_per_scan"]["vehicle"],
-        "vehicle boxes occl. 2-3": sum(summary["occlusion_levels"]["vehicle"][2:]),
+        "objects hidden from vehicle (object-frames)": summary["v2i"]["hidden_from_vehicle"],
+        "... of which roadside sees": summary["v2i"]["of_which_roadside_sees"],
     }
     note = ""
     if importlib.util.find_spec("v2imap.sim.calibration") is not None:

@@ -286,9 +286,23 @@ def simulate_intersection(cfg: SimulateConfig, out: Path, *,
         "static_scene_points": int(len(pts)),
         "points_per_scan": {r: round(float(np.mean(n)), 1) for r, n in n_points.items()},
         "occlusion_levels": _occlusion_hist(lidar_truth),
+        "v2i": _hidden_from_vehicle(lidar_truth),
         "timings": {k: round(v, 3) for k, v in timings.items()},
         "pictures": pictures,
     }
+
+
+def _hidden_from_vehicle(lidar_truth: dict[str, list[SensorTruth]]) -> dict[str, int]:
+    """Object-frames within the vehicle LiDAR's range that it cannot see (occlusion 3) and of
+    those, how many the roadside LiDAR sees well (occlusion 0-1): what V2I is for."""
+    hidden = seen = 0
+    for v, r in zip(lidar_truth["vehicle"], lidar_truth["roadside"], strict=True):
+        road = {b.track_id: b.occlusion for b in r.lidar_boxes}
+        for b in v.lidar_boxes:
+            if b.occlusion == 3:
+                hidden += 1
+                seen += int(road.get(b.track_id, 3) <= 1)
+    return {"hidden_from_vehicle": hidden, "of_which_roadside_sees": seen}
 
 
 def _occlusion_hist(lidar_truth: dict[str, list[SensorTruth]]) -> dict[str, list[int]]:

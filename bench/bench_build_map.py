@@ -1,0 +1,214 @@
+"""Benchmark of ``build-map`` on the simulator and the real recordings.
+
+1. Moving sensor: the vehicle VLP-16 driving through the intersection (300 frames by default):
+   evo APE translation / rotation RMSE.
+2. Static roadside HDL-32E (300 frames): map-vs-true-surface RMS, ghost fraction, mount-jitter
+   trajectory error, frames/s at 0.2 m voxels with 1 and 2 threads, as a ratio against a
+   baseline measured in the same run (small_gicp GICP frame-to-frame alignment of the same
+   scans, single thread — a plain registration loop with no map, no moving-object removal).
+3. The real recordings in ../shared/data (hdl32_pair, small_gicp_pair): build without error,
+   the second pose against the published references, and the thickness of a facade (RMS
+   distance to its best plane) in the input scans and in the map.
+
+Run: ``.venv/bin/python bench/bench_build_map.py [--frames 300] [--skip-sim]``. Prints one table;
+``--json FILE`` also writes the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from v2imap.maps.builder import BuildMapOptions, MapBuilder  # noqa: E402
+from v2imap.maps.demo_map import map_quality, simulate_rig_scans  # noqa: E402
+
+
+def _run(scans, gt, options: BuildMapOptions):
+    b = MapBuilder(options, T_map_first=gt.T_world_sensor[0])
+    t = time.perf_counter()
+    for s in scans:
+        b.add_scan(s)
+    b.finish()
+    dt = time.perf_counter() - t
+    return b, b.result(), len(scans) / dt
+
+
+def _gicp_baseline_fps(scans, voxel: float) -> float:
+    try:
+        import small_gicp
+    except ImportError:
+        return float("nan")
+    t = time.perf_counter()
+    prev = None
+    for s in scans:
+        pts = s.points_xyz
+        if prev is not None:
+            small_gicp.align(prev, pts, downsampling_resolution=voxel, num_threads=1)
+        prev = pts
+    return len(scans) / (time.perf_counter() - t)
+
+
+def _set_threads(n: int) -> None:
+    import numba
+
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+
+
+def bench_vehicle(frames: int, seed: int) -> dict:
+    scn, scans, gt = simulate_rig_scans(seed, frames, "vehicle")
+    b, res, fps = _run(scans, gt, BuildMapOptions())
+    q = map_quality(res.points_local + res.origin, scn, res.trajectory, gt,
+                    exclude_track_ids=(scn.ego.track_id,))
+    q.update(frames=frames, kept=res.stats["kept"], fps=fps, seed=seed)
+    return q
+
+
+def bench_roadside(frames: int, seed: int) -> dict:
+    scn, scans, gt = simulate_rig_scans(seed, frames, "roadside")
+    base = _gicp_baseline_fps(scans, 0.2)
+    out = {"baseline_gicp_fps": base, "frames": frames, "seed": seed}
+    for threads in (1, 2):
+        _set_threads(threads)
+        b, res, fps = _run(scans, gt, BuildMapOptions(voxel=0.2, num_threads=threads))
+        out[f"fps_{threads}thr"] = fps
+        out[f"ratio_vs_gicp_{threads}thr"] = fps / base if base == base else float("nan")
+    q = map_quality(res.points_local + res.origin, scn, res.trajectory, gt)
+    out.update(q, kept=res.stats["kept"], occupancy_mb=res.stats["occupancy_bytes"] / 1e6,
+               points_per_scan=int(np.mean([len(s) for s in scans])))
+    return out
+
+
+def facade_thickness(points: np.ndarray, plane: tuple[np.ndarray, float], patch) -> float:
+    """RMS distance (m) to their own best plane of the points within 0.3 m of ``plane`` inside
+    the patch (a box in plane coordinates)."""
+    n, d = plane
+    dist = points @ n + d
+    u, v, lo, hi = patch
+    pu, pv = points @ u, points @ v
+    sel = (np.abs(dist) < 0.3) & (pu >= lo[0]) & (pu <= hi[0]) & (pv >= lo[1]) & (pv <= hi[1])
+    p = points[sel]
+    if len(p) < 20:
+        return float("nan")
+    c = p.mean(axis=0)
+    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+    return float(np.sqrt(np.mean(((p - c) @ vt[2]) ** 2)))
+
+
+def _find_facade(points: np.ndarray):
+    from v2imap._open3d import import_open3d
+
+    o3d = import_open3d()
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    rest = pc
+    for _ in range(8):
+        o3d.utility.random.seed(1)
+        model, inl = rest.segment_plane(0.05, 3, 500)
+        a, b, c, d = model
+        n = np.array([a, b, c])
+        if abs(c) < 0.15 and len(inl) > 1500:
+            p = np.asarray(rest.points)[inl]
+            u = np.cross(n, [0, 0, 1.0])
+            u /= np.linalg.norm(u)
+            v = np.cross(n, u)
+            pu, pv = p @ u, p @ v
+            lo = np.percentile(np.column_stack([pu, pv]), 10, axis=0)
+            hi = np.percentile(np.column_stack([pu, pv]), 90, axis=0)
+            return (n, d), (u, v, lo, hi)
+        rest = rest.select_by_index(inl, invert=True)
+    return None
+
+
+def bench_real(data: Path, tmp: Path) -> list[dict]:
+    from v2imap.geometry import invert_T, rotation_angle_deg
+    from v2imap.io.clouds import read_cloud
+    from v2imap.io.map_files import read_map
+    from v2imap.maps.builder import BuildMapJob, InputSpec, build_map_job
+
+    rows = []
+    for name, files, ref_name in (("hdl32_pair", ("target.pcd", "source.pcd"), "T_ndt_optimum.txt"),
+                                  ("small_gicp_pair", ("target.ply", "source.ply"), "T_target_source.txt")):
+        d = data / name
+        if not d.is_dir():
+            continue
+        out = tmp / name
+        t = time.perf_counter()
+        s = build_map_job(BuildMapJob(inputs=(InputSpec(str(d / files[0]), more_files=(str(d / files[1]),)),),
+                                      output=str(out), force=True, package=True))
+        secs = time.perf_counter() - t
+        m = read_map(out)
+        ref = np.loadtxt(d / ref_name).reshape(4, 4)
+        T = m.trajectory.T_world_sensor[1]
+        tgt = read_cloud(d / files[0]).points_xyz
+        src = read_cloud(d / files[1]).points_xyz
+        tgt = tgt[np.isfinite(tgt).all(axis=1)]
+        src = src[np.isfinite(src).all(axis=1)]
+        row = {"data": name, "frames": s.frames, "kept": s.kept, "seconds": secs,
+               "dt_vs_ref_m": float(np.linalg.norm(T[:3, 3] - ref[:3, 3])),
+               "drot_vs_ref_deg": rotation_angle_deg(invert_T(ref) @ T),
+               "map_points": len(m), "map_bytes": (out / "map.pcd").stat().st_size,
+               "package_bytes": s.package_bytes}
+        fac = _find_facade(tgt)
+        if fac is not None:
+            plane, patch = fac
+            src_in_map = src @ T[:3, :3].T + T[:3, 3]
+            row["facade_target_mm"] = 1000 * facade_thickness(tgt, plane, patch)
+            row["facade_source_mm"] = 1000 * facade_thickness(src_in_map, plane, patch)
+            row["facade_both_raw_mm"] = 1000 * facade_thickness(np.vstack([tgt, src_in_map]), plane, patch)
+            row["facade_map_mm"] = 1000 * facade_thickness(m.points_local + m.origin, plane, patch)
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--skip-sim", action="store_true")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    import tempfile
+
+    results: dict = {}
+    if not args.skip_sim:
+        results["vehicle"] = bench_vehicle(args.frames, args.seed)
+        print("vehicle", json.dumps(results["vehicle"], default=float))
+        results["roadside"] = bench_roadside(args.frames, args.seed)
+        print("roadside", json.dumps(results["roadside"], default=float))
+    data = Path(os.environ.get("V2IMAP_SHARED", REPO.parent / "shared")) / "data"
+    with tempfile.TemporaryDirectory() as tmp:
+        results["real"] = bench_real(data, Path(tmp))
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="build-map benchmark")
+    t.add_column("run")
+    t.add_column("figure")
+    t.add_column("value")
+    t.add_column("goal")
+    goals = {"ate_rmse_m": "<= 0.05", "are_rmse_deg": "<= 0.1", "surface_rms_m": "<= 0.03",
+             "ghost_fraction": "<= 0.005", "fps_2thr": ">= 20"}
+    for run, vals in results.items():
+        if isinstance(vals, dict):
+            for k, v in vals.items():
+                t.add_row(run, k, f"{v:.4g}" if isinstance(v, float) else str(v), goals.get(k, ""))
+        else:
+            for row in vals:
+                for k, v in row.items():
+                    if k != "data":
+                        t.add_row(row["data"], k, f"{v:.4g}" if isinstance(v, float) else str(v), "")
+    Console().print(t)
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2, default=float))
+
+
+if __name__ == "__main__":
+    main()

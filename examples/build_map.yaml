@@ -1,0 +1,32 @@
+# build-map options: `v2imap build-map INPUT... -o MAPDIR --config examples/build_map.yaml`
+# Every key is optional; command-line flags (--voxel, --resolution, --mode, --tiles, ...) win.
+voxel: 0.2                 # map voxel (m): one point, the centroid, per static voxel
+registration_voxel: 0.4    # scans are downsampled to this before NDT (m)
+max_source_points: 6000    # cap of NDT source points per frame
+resolution: 1.0            # finest NDT cell (m)
+coarse_to_fine: [2.0]      # coarser NDT levels run first for a moving sensor
+mode: auto                 # auto | static (roadside mast) | moving (vehicle)
+min_range_m: 1.0
+max_range_m: 100.0
+keyframe_distance_m: 1.0   # a moving sensor adds a keyframe to the NDT target every metre...
+keyframe_rotation_deg: 10.0  # ...or every 10 degrees
+static_keyframe_every: 10  # a static sensor densifies its target with every 10th frame...
+static_keyframes: 5        # ...five times
+min_nvtl_ratio: 0.1        # health gates: NVTL / its maximum,
+min_fit_ratio: 0.3         # share of points that fit their NDT cell,
+max_jump_m: 1.0            # jump from the prediction (moving sensor),
+max_jump_deg: 5.0
+static_max_jump_m: 0.3     # jump from the reference pose (static sensor)
+static_max_jump_deg: 2.0
+max_consecutive_failures: 10   # this many skipped frames in a row stop the run (map saved)
+checkpoint_every: 50       # frames between checkpoints (--resume continues from the last)
+dynamic:                   # moving-object removal
+  min_hits: 2              # frames a voxel must be hit in
+  static_min_fraction: 0.5 # static sensor: share of frames since first seen it must be hit in
+  static_min_span: 10      # static sensor: frames it must have been watched
+  max_miss_ratio: 0.5      # seen-through counts allowed per hit
+  max_consecutive_misses: 3
+  margin_m: 0.3            # rays must end this far (+1% of range) beyond a voxel to see through it
+# job keys (also flags)
+tiles: 20                  # Autoware tiles of 20 m (pointcloud_map/ + pointcloud_map_metadata.yaml)
+package: true              # compressed V2I transfer package (map_package.tar.xz)
