@@ -57,7 +57,7 @@ def main() -> None:
         rng = np.random.default_rng(100 + seed)
         hw = w.scenario.layout.half_width
         caster = w.scenario.scene.caster()
-        ok, times = 0, []
+        ok, wrong, times = 0, 0, []
         for _ in range(args.trials):
             while True:
                 along, across = rng.uniform(-50, 50), rng.uniform(-hw + 1, hw - 1)
@@ -74,12 +74,14 @@ def main() -> None:
             if best is not None:
                 e, a = err(best.T_map_lidar, G)
                 ok += e < 0.2 and a < 1.0
+                wrong += not (e < 0.2 and a < 1.0)
         r["init_correct"] = f"{ok}/{args.trials}"
+        r["init_wrong_accepted"] = wrong      # the rest: refused (ambiguous) -> retried next frame
         r["init_s_median"] = round(float(np.median(times)), 3)
         r["init_s_max"] = round(float(np.max(times)), 3)
         # --- tracking from the automatic start
         res = localize_scans(w.scans, lmap)
-        et, er = zip(*[err(f.T_map_lidar, G) for f, G in zip(res.frames, w.gt_T_map_lidar, strict=True)])
+        et, er = zip(*[err(f.T_map_lidar, G) for f, G in zip(res.frames, w.gt_T_map_lidar, strict=True)], strict=True)
         r["ape_t_rmse_m"] = round(math.sqrt(float(np.mean(np.square(et)))), 4)
         r["ape_r_rmse_deg"] = round(math.sqrt(float(np.mean(np.square(er)))), 4)
         r["states"] = res.state_counts()

@@ -13,10 +13,16 @@ import pytest
 from v2imap.errors import InputError, UsageError
 from v2imap.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg
 from v2imap.maps import _localize_kernels as K
-from v2imap.maps.localize import (LocalizationMap, LocalizeOptions, Localizer, SearchRegion,
-                                  localize_scans, prepare_scan)
-from v2imap.scan import Scan
 from v2imap.maps.demo_localize import simulated_world
+from v2imap.maps.localize import (
+    LocalizationMap,
+    LocalizeOptions,
+    Localizer,
+    SearchRegion,
+    localize_scans,
+    prepare_scan,
+)
+from v2imap.scan import Scan
 from v2imap.sim import VLP16, simulate_scan
 
 SEED = 1
@@ -138,7 +144,7 @@ def test_tracking_accuracy_from_automatic_start(world):
     states = [f.state for f in res.frames]
     assert states[0] == "init" and res.init_frame == 0
     assert all(s in ("tracking", "init") for s in states), states
-    et, er = zip(*[_err(f.T_map_lidar, G) for f, G in zip(res.frames, world["gt"], strict=True)])
+    et, er = zip(*[_err(f.T_map_lidar, G) for f, G in zip(res.frames, world["gt"], strict=True)], strict=True)
     assert math.sqrt(np.mean(np.square(et))) <= 0.05
     assert math.sqrt(np.mean(np.square(er))) <= 0.1
     f = res.frames[10]

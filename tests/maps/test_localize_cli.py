@@ -9,6 +9,7 @@ import json
 
 import numpy as np
 import pytest
+
 from v2imap.errors import InputError
 from v2imap.geometry import T_from_xyzrpy, make_T, rotation_angle_deg
 from v2imap.maps.demo_localize import simulated_world

@@ -125,6 +125,7 @@ class LocalizeOptions:
     rotation_epsilon: float = 0.0005       # rad
     deskew: bool = True                   # undo motion within the sweep (per-point time)
     forward_motion_start: bool = True     # first velocity guess: along the LiDAR x axis only
+    attitude_gain: float = 1.0            # <1: blend NDT roll/pitch with the prediction
     # health gates
     min_nvtl: float = 0.2                 # absolute NVTL floor (max is 2.2 at 1 m)
     nvtl_ratio: float = 0.7               # ... and vs the median of the last accepted frames
@@ -1040,8 +1041,16 @@ class Localizer:
         reasons = self._gates(res, T_pred, stamp, check_jump=True) if since <= self.o.max_bridge_s \
             else ["gap too long: " + f"{since:.1f} s"]
         if not reasons:
-            self._accept(res.T_target_source, stamp, res, update_velocity=not was_lost)
-            return self._result(idx, stamp, res.T_target_source,
+            T = res.T_target_source
+            if settled and self.o.attitude_gain < 1.0:
+                # Roll and pitch of a car change slowly, and NDT's are its noisiest axes on a
+                # sparse roadside map: blend them with the prediction (yaw and position stay
+                # NDT's).
+                d = log_se3(invert_T(T_pred) @ T)
+                d[3:5] *= self.o.attitude_gain
+                T = T_pred @ exp_se3(d)
+            self._accept(T, stamp, res, update_velocity=not was_lost)
+            return self._result(idx, stamp, T,
                                 "recovered" if was_lost else "tracking", "ndt", "", res, T_pred)
         why = "; ".join(reasons)
         # Recovery 1: local search around the prediction; wider after longer gaps.

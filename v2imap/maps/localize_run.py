@@ -27,8 +27,15 @@ from ..errors import BagError, InputError
 from ..geometry import invert_T
 from ..scan import Scan
 from ..trajectory import Trajectory
-from .localize import (SCORE_COLUMNS, FrameResult, LocalizationMap, LocalizationResult,
-                       LocalizeOptions, SearchRegion, localize_scans)
+from .localize import (
+    SCORE_COLUMNS,
+    FrameResult,
+    LocalizationMap,
+    LocalizationResult,
+    LocalizeOptions,
+    SearchRegion,
+    localize_scans,
+)
 
 __all__ = ["LocalizeRunConfig", "LocalizeRun", "run_localize", "count_frames", "iter_scans",
            "read_prior", "OUTPUT_FILES"]
