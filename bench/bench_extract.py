@@ -6,14 +6,20 @@ any tool must do at least; (b) ``v2imap extract`` of the same bag, which also de
 PointCloud2 and writes one PCD file per scan plus index.csv. The goal is (b)/(a) <= 1.5.
 PointCloud2 decoding alone is timed on one deserialised message (goal >= 50 M points/s).
 
-Usage: python bench/bench_extract.py [--scans 40] [--points 120000] [--format ros2]
+Each timed phase reads the same bag file, warm in the page cache; files written are flushed
+(untimed) before the next phase. The ratio is the median over repeats of extract/baseline of
+each interleaved pair (the machine may be shared; a pair sees the same load).
+
+Usage: python bench/bench_extract.py [--scans 40] [--points 120000] [--format ros2] [--repeats 5]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import statistics
 import sys
 import tempfile
 import time
@@ -94,37 +100,54 @@ def write_floor(path: Path, out: Path) -> float:
     return time.perf_counter() - t0
 
 
+def _settle() -> None:
+    """Flush the files just written (untimed), so that their write-back does not fall into
+    the next timed phase, whichever it is."""
+    if hasattr(os, "sync"):
+        os.sync()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scans", type=int, default=40)
     ap.add_argument("--points", type=int, default=120_000)
     ap.add_argument("--format", default="ros2", choices=["ros1", "ros2", "mcap"])
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="v2imap-bench-"))
     try:
         bag = tmp / ("b.bag" if args.format == "ros1" else "b")
         make_bag(bag, args.format, args.scans, args.points)
         size_mb = sum(p.stat().st_size for p in ([bag] if bag.is_file() else bag.iterdir())) / 1e6
+        # one untimed round first: imports, numba's cached kernels, the bag in the page cache
+        baseline(bag)
+        ours(bag, tmp / "out")
+        _settle()
         base_t, our_t, floor_t = [], [], []
-        for _ in range(args.repeats):  # interleaved, best of N: the machine is shared
+        for _ in range(args.repeats):  # interleaved; medians, and the ratio of each pair
             base_t.append(baseline(bag))
             our_t.append(ours(bag, tmp / "out"))
+            _settle()
             floor_t.append(write_floor(bag, tmp / "floor"))
-        b, o, f = min(base_t), min(our_t), min(floor_t)
+            _settle()
+        ratios = [o / b for o, b in zip(our_t, base_t, strict=True)]
+        b, o, f = (statistics.median(x) for x in (base_t, our_t, floor_t))
         rate = decode_rate(bag)
         rate_np = decode_rate(bag, use_numba=False)
         result = {
             "bag": {"format": args.format, "scans": args.scans, "points_per_scan": args.points,
                     "size_mb": round(size_mb, 1)},
+            "repeats": args.repeats,
             "baseline_rosbags_read_deserialize_s": round(b, 3),
             "v2imap_extract_s": round(o, 3),
-            "ratio_extract_over_baseline": round(o / b, 2),
+            "ratio_extract_over_baseline": round(statistics.median(ratios), 2),
+            "ratio_each_repeat": [round(r, 2) for r in ratios],
             "goal_ratio": 1.5,
             "read_plus_plain_write_s": round(f, 3),
             "ratio_extract_over_read_plus_write": round(o / f, 2),
             "extract_scans_per_s": round(args.scans / o, 1),
             "extract_mpoints_per_s": round(args.scans * args.points / o / 1e6, 1),
+            "extract_mb_per_s": round(size_mb / o, 1),
             "pointcloud2_decode_mpoints_per_s": round(rate, 1),
             "pointcloud2_decode_numpy_twin_mpoints_per_s": round(rate_np, 1),
             "goal_decode_mpoints_per_s": 50,

@@ -68,8 +68,7 @@ def main() -> None:
             G = invert_T(w.T_world_map) @ Tw
             scan = simulate_scan(caster, Tw, VLP16, rng)
             t = time.perf_counter()
-            prep = prepare_scan(scan.points_xyz, loc.o, loc.rng)
-            best, _ = loc._pick(loc.search(prep), 0, global_=True)
+            best, _, _ = loc.find_pose(scan.points_xyz)
             times.append(time.perf_counter() - t)
             if best is not None:
                 e, a = err(best.T_map_lidar, G)
@@ -84,6 +83,11 @@ def main() -> None:
         et, er = zip(*[err(f.T_map_lidar, G) for f, G in zip(res.frames, w.gt_T_map_lidar, strict=True)], strict=True)
         r["ape_t_rmse_m"] = round(math.sqrt(float(np.mean(np.square(et)))), 4)
         r["ape_r_rmse_deg"] = round(math.sqrt(float(np.mean(np.square(er)))), 4)
+        # the same within 35 m of the roadside LiDAR (inside the map's dense coverage)
+        near = np.linalg.norm(w.gt_T_map_lidar[:, :2, 3], axis=1) <= 35.0
+        r["ape_t_rmse_m_within_35m"] = round(math.sqrt(float(np.mean(np.square(np.array(et)[near])))), 4)
+        r["ape_r_rmse_deg_within_35m"] = round(math.sqrt(float(np.mean(np.square(np.array(er)[near])))), 4)
+        r["frames_within_35m"] = int(near.sum())
         r["states"] = res.state_counts()
         r["tracking_fps"] = round(res.track_fps, 1)
         # baseline: bare NDT per frame from the true pose, default engine options

@@ -188,3 +188,54 @@ def _map_points_from(model: BackgroundModel) -> np.ndarray:
     off = 1 << 20
     idx = np.stack([(k >> 42) & ((1 << 21) - 1), (k >> 21) & ((1 << 21) - 1), k & ((1 << 21) - 1)], axis=1) - off
     return (idx + 0.5) * model.voxel + model.origin
+
+
+def test_detect_command_no_map_baseline(tmp_path):
+    """`v2imap detect SCANS -o OUT` without a map: the vehicle-only baseline on simulated
+    vehicle scans finds the car ahead of the ego vehicle."""
+    import json
+
+    from v2imap.cli import main
+    from v2imap.detect.iou import bev_iou
+    from v2imap.detect.results import read_detection_folder
+    from v2imap.io.clouds import write_pcd
+    from v2imap.sim import build_scenario
+    from v2imap.sim.lidar import simulate_scan
+
+    scn = build_scenario(14, frames=10)
+    rng = np.random.default_rng(14)
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    stamps = [int(s) for s in scn.stamps_ns[:2]]
+    for s in stamps:
+        scan = simulate_scan(scn.scene_at(s, exclude_track_ids=(0,)), scn.vehicle_T_world_lidar(s),
+                             scn.vehicle.lidar_model, rng, stamp_ns=s, frame_id="vehicle_lidar")
+        write_pcd(folder / f"{s}.pcd", scan)
+    main(["-q", "detect", str(folder), "-o", str(tmp_path / "out")])
+    out = read_detection_folder(tmp_path / "out")
+    assert [f.stamp_ns for f in out.frames] == stamps
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["frames"] == 2 and summary["boxes"] > 0
+    ahead = scn.world_boxes(stamps[0])[1]   # track 1: the car ahead of the ego
+    ahead_v = ahead.transformed(invert_T(scn.vehicle_T_world_lidar(stamps[0])), "vehicle_lidar")
+    from v2imap.detect.boxes import boxes_to_array
+
+    iou = bev_iou(boxes_to_array([ahead_v]), boxes_to_array(out.frames[0].boxes))
+    assert iou.max() > 0.5
+
+
+def test_sparse_boxes_take_the_heading_of_well_seen_ones():
+    from v2imap.detect.background import align_sparse_boxes
+    from v2imap.detect.boxes import Box3D
+
+    strong = Box3D([0, 0, 0.75], [4.4, 1.8, 1.5], np.radians(45.0), "Car", extra={"num_points": 300})
+    cross = Box3D([20, 0, 0.75], [4.4, 1.8, 1.5], np.radians(-37.0), "Car",       # 8 deg off 90
+                  extra={"num_points": 12, "centroid_xy": [21.0, 0.0]})
+    far = Box3D([40, 0, 0.75], [4.4, 1.8, 1.5], np.radians(75.0), "Car", extra={"num_points": 12})
+    person = Box3D([5, 5, 0.9], [0.6, 0.6, 1.7], 0.3, "Pedestrian", extra={"num_points": 10})
+    out = align_sparse_boxes([strong, cross, far, person])
+    assert out[0] is strong and out[3] is person
+    assert np.degrees(out[1].yaw) == pytest.approx(-45.0)
+    # turned about the points' centroid (21, 0): the centre moves on a circle around it
+    assert np.linalg.norm(out[1].center_xyz[:2] - [21.0, 0.0]) == pytest.approx(1.0)
+    assert np.degrees(out[2].yaw) == pytest.approx(75.0)        # 30 deg off: left alone

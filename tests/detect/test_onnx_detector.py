@@ -216,3 +216,32 @@ def test_bad_yaml_key():
     bad = {k: v for k, v in CONFIG.items() if k != "voxel_size"}
     with pytest.raises(FormatError, match="missing key 'voxel_size'"):
         parse_model_config(bad)
+
+
+def test_detect_command_with_onnx_model(tmp_path):
+    import json
+
+    import yaml
+
+    from v2imap.cli import main
+    from v2imap.detect.results import read_detection_folder
+    from v2imap.io.clouds import write_kitti_bin
+    from v2imap.scan import Scan
+
+    model = build_model(tmp_path / "tiny.onnx")
+    (tmp_path / "tiny.yaml").write_text(yaml.safe_dump(CONFIG))
+    rng = np.random.default_rng(5)
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    for i in range(2):
+        pts = np.vstack([_cluster(5.0 + i, 0.0, 6, rng), _cluster(1.0, 6.0, 1, rng)])
+        write_kitti_bin(scans / f"{i:06d}.bin", Scan(pts[:, :3], 0, "lidar",
+                                                    {"intensity": pts[:, 3].astype(np.float32)}))
+    main(["-q", "detect", str(scans), "--detector", "onnx", "--model", str(model),
+          "--model-config", str(tmp_path / "tiny.yaml"), "-o", str(tmp_path / "out")])
+    out = read_detection_folder(tmp_path / "out")
+    assert [len(f.boxes) for f in out.frames] == [1, 1]
+    xs = [f.boxes[0].center_xyz[0] for f in out.frames]
+    np.testing.assert_allclose(xs, [5.5 + 0.1 * np.hypot(4, 1.8), 6.5 + 0.1 * np.hypot(4, 1.8)], atol=1e-4)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["model_sha256"] == check_model_file(model)

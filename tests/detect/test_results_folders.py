@@ -132,3 +132,24 @@ def test_detect_refuses_pickled_model(tmp_path, capsys):
     assert exc.value.code == 1
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "never unpickles" in err
+
+
+@pytest.mark.parametrize("case,argv,message", [
+    ("empty", ["detect", "{d}/empty", "-o", "{d}/o"], "holds no scans"),
+    ("missing", ["detect", "{d}/nope", "-o", "{d}/o"], "does not exist"),
+    ("not-a-detection-folder", ["fuse", "--vehicle", "{d}/empty", "--roadside", "{d}/empty",
+                                "--vehicle-poses", "{d}/p.tum", "--roadside-pose", "0 0 0 0 0 0",
+                                "-o", "{d}/f"], "is not a detection folder"),
+    ("bad-pose", ["fuse", "--vehicle", "{d}/det", "--roadside", "{d}/det", "--vehicle-poses",
+                  "{d}/p.tum", "--roadside-pose", "1 2 3", "-o", "{d}/f"], "--roadside-pose takes"),
+])
+def test_bad_inputs_give_one_line_errors(tmp_path, capsys, case, argv, message):
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "p.tum").write_text("0.000001 0 0 0 0 0 0 1\n")
+    write_detection_folder(tmp_path / "det", _frames())
+    with pytest.raises(SystemExit) as exc:
+        main([a.format(d=tmp_path) for a in argv])
+    err = capsys.readouterr().err
+    assert exc.value.code in (1, 2)
+    assert err.startswith("error: ") and message in err and err.count("\n") == 1, err
+    assert not (tmp_path / "o").exists()                    # nothing written on a bad input

@@ -12,8 +12,13 @@ import yaml
 from v2imap.errors import InputError, OutputExistsError, UsageError
 from v2imap.geometry import T_from_xyzrpy
 from v2imap.io.map_files import read_map, read_package
-from v2imap.maps.builder import (BuildMapAborted, BuildMapJob, BuildMapOptions, InputSpec,
-                                 build_map_job)
+from v2imap.maps.builder import (
+    BuildMapAborted,
+    BuildMapJob,
+    BuildMapOptions,
+    InputSpec,
+    build_map_job,
+)
 
 TOPIC = "/roadside/lidar/points"
 
@@ -174,6 +179,8 @@ def test_bad_inputs_give_one_line_errors(recording, tmp_path):
         build_map_job(_job(bag, tmp_path / "full", gt))
     with pytest.raises(UsageError, match="--voxel must be a positive"):
         BuildMapOptions(voxel=0.0)
+    with pytest.raises(UsageError, match="not an integer multiple of the resolution 0.75 m"):
+        BuildMapOptions(resolution=0.75)
     with pytest.raises(UsageError, match="unknown build-map option"):
         BuildMapOptions.from_dict({"voxl": 0.2})
     with pytest.raises(UsageError, match="would overwrite input"):

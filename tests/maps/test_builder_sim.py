@@ -55,7 +55,7 @@ def test_two_inputs_merge_into_one_map_frame(roadside):
     res = build_map([scans[:7], scans[7:14]], BuildMapOptions(), inits=[gt.T_world_sensor[0], rough])
     assert res.stats["kept"] == 14
     est = res.trajectory.T_world_sensor[res.trajectory_inputs == 1]
-    for T_est, T_gt in zip(est, gt.T_world_sensor[7:14]):
+    for T_est, T_gt in zip(est, gt.T_world_sensor[7:14], strict=True):
         D = invert_T(T_gt) @ T_est
         assert np.linalg.norm(D[:3, 3]) < 0.05 and rotation_angle_deg(D) < 0.1
 

@@ -117,8 +117,7 @@ def test_global_initialization_anywhere_on_the_roads(world):
         Tw = T_from_xyzrpy(x, y, 1.65, 0, 0, rng.uniform(-np.pi, np.pi))
         G = invert_T(world["T_world_map"]) @ Tw
         scan = simulate_scan(world["caster"], Tw, VLP16, rng)
-        prep = prepare_scan(scan.points_xyz, loc.o, loc.rng)
-        best, why = loc._pick(loc.search(prep), 0, global_=True)
+        best, why, _ = loc.find_pose(scan.points_xyz)
         if best is not None:
             e, a = _err(best.T_map_lidar, G)
             correct += e < 0.2 and a < 1.0

@@ -144,6 +144,7 @@ def test_localize_bad_inputs(recording, capsys, args, message, code):
     assert got == code
     assert message in cap.err and cap.err.startswith("error: ")
     assert len(cap.err.strip().splitlines()) == 1
+    assert not (recording["root"] / "bad_out").exists()     # nothing written on bad input
 
 
 def test_evaluate_trajectory_against_known_errors():

@@ -40,7 +40,7 @@ def _group_inputs(inputs, init_T, topic, InputSpec):
             specs.append(InputSpec(group[0], topic, group_init, tuple(group[1:])))
         group, group_init = [], None
 
-    for p, T in zip(inputs, init_T):
+    for p, T in zip(inputs, init_T, strict=True):
         T16 = None if T is None else tuple(T.reshape(-1).tolist())
         is_cloud = Path(p).is_file() and Path(p).suffix.lower() in CLOUD_SUFFIXES
         if is_cloud and T16 is None and group:
@@ -90,8 +90,13 @@ def command(ctx: click.Context, inputs, output, topic, voxel, resolution, config
     are merged into one map frame.
     """
     from ..errors import UsageError
-    from ..maps.builder import (BuildMapJob, BuildMapOptions, InputSpec, build_map_job,
-                                load_options_file)
+    from ..maps.builder import (
+        BuildMapJob,
+        BuildMapOptions,
+        InputSpec,
+        build_map_job,
+        load_options_file,
+    )
     from ._common import console, parse_xyzrpy, print_table, progress_task
 
     doc = load_options_file(config_file) if config_file else {}
@@ -100,6 +105,10 @@ def command(ctx: click.Context, inputs, output, topic, voxel, resolution, config
         doc["voxel"] = voxel
     if resolution is not None:
         doc["resolution"] = resolution
+        # the coarse levels follow the chosen resolution unless the config sets them
+        if resolution > 0:
+            doc.setdefault("coarse_to_fine", [2 * resolution])
+            doc.setdefault("entry_coarse_to_fine", [4 * resolution, 2 * resolution])
     if mode is not None:
         doc["mode"] = mode
     if checkpoint_every is not None:

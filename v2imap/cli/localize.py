@@ -67,6 +67,7 @@ def command(mapdir: str, input_path: str, output: str, topic: str | None, init_t
     config = lio.LocalizeRunConfig(mapdir=str(mapdir), input=str(input_path), topic=topic,
                                    prior_topic=prior_topic, init_T_map_lidar=init_T,
                                    max_frames=max_frames, options=options)
+    lio.check_input(config)          # a wrong topic / input fails before OUT is created
     out = prepare_output_dir(output, force=force, inputs=[mapdir, input_path])
     total = lio.count_frames(config)
     with progress_task("localize", total) as advance:

@@ -52,6 +52,7 @@ __all__ = [
     "level_transform",
     "fit_ground_plane",
     "deskew_points",
+    "align_sparse_boxes",
     "detect_without_map",
 ]
 
@@ -85,6 +86,8 @@ class BackgroundOptions:
     ground_cell: float = 1.0         # ground grid cell
     ground_erosion_cells: int = 2    # minimum filter half-width: cells under cars take the road's height
     ground_clearance: float = 0.2    # points lower than this above the ground are ground
+    ground_plane_tolerance: float = 0.2  # ground cells higher than this above the map's ground
+                                     # plane saw only objects (raise it for hilly crossings)
     max_height: float = 4.5          # points higher than this above the ground are ignored
     tall_height: float = 3.9         # BEV cells with points higher than this are structure
     min_range: float = 2.0           # sensor-centred range crop
@@ -96,6 +99,7 @@ class BackgroundOptions:
     heading_step_deg: float = 1.0    # L-shape search step
     complete_partial: bool = True    # grow partly seen boxes to the class prior
     free_space: bool = True          # choose among completions by the ground the scan saw
+    align_sparse: bool = True        # sparse vehicles take the headings of well-seen ones
     subtract_map: bool = True        # False: the map gives the ground only; all non-ground
                                      # points are clustered together (a sensor that sees faces
                                      # the map never saw: the vehicle in a roadside map)
@@ -158,7 +162,7 @@ class GroundGrid:
     def from_points(cls, points_xyz: np.ndarray, cell: float, erosion_cells: int = 2,
                     margin: float = 5.0, coarse_cells: int = 5,
                     level_tolerance: float = 0.3, plane: np.ndarray | None = None,
-                    plane_tolerance: float = 0.7) -> GroundGrid:
+                    plane_tolerance: float = 0.5) -> GroundGrid:
         from scipy import ndimage
 
         pts = np.asarray(points_xyz, dtype=np.float64)
@@ -244,7 +248,7 @@ def level_transform(points_xyz: np.ndarray, cell: float = 2.0, iterations: int =
 
 
 def _coarse_level(pts: np.ndarray, lo: np.ndarray, cell: float, shape: tuple[int, int],
-                  coarse_cells: int, percentile: float = 10.0) -> np.ndarray:
+                  coarse_cells: int, percentile: float = 3.0) -> np.ndarray:
     """Per fine cell, the ``percentile`` height of all points of its coarse cell (holes
     filled from the nearest coarse cell)."""
     from scipy import ndimage
@@ -299,7 +303,8 @@ class BackgroundModel:
         keys = np.unique(voxel_keys(pts, origin, options.map_voxel))
         ground = GroundGrid.from_points(_ground_candidates(pts, options), options.ground_cell,
                                         options.ground_erosion_cells,
-                                        plane=fit_ground_plane(pts))
+                                        plane=fit_ground_plane(pts),
+                                        plane_tolerance=options.ground_plane_tolerance)
         tilt = float(np.degrees(np.arccos(np.clip(T_level_map[2, 2], -1.0, 1.0))))
         return cls(origin, options.map_voxel, keys, ground, True,
                    {"map_points": len(pts), "voxels": len(keys), "map_tilt_deg": round(tilt, 3),
@@ -494,8 +499,8 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
                 a1, b1, a2, b2 = min2, max2, -max1, -min1
             else:
                 t, a1, b1, a2, b2 = theta, min1, max1, min2, max2
-            if (b1 - a1) > prior.length + 0.4 or (b2 - a2) > prior.width + 0.4:
-                continue
+            if (b2 - a2) > prior.width + 0.4 or (turn and (b1 - a1) > prior.length + 0.4):
+                continue  # this heading does not fit the class (longer than the prior is kept)
             f1 = np.array([np.cos(t), np.sin(t)])
             f2 = np.array([-np.sin(t), np.cos(t)])
             q1, q2 = pts[:, :2] @ f1, pts[:, :2] @ f2
@@ -538,7 +543,8 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
     # num_points in the score so that well-seen objects rank first in the AP curve
     return Box3D(centre, np.array([ext1, ext2, height]), yaw, label,
                  float(n / (n + options.score_points)),
-                 extra={"num_points": n, "visible_lw": visible})
+                 extra={"num_points": n, "visible_lw": visible,
+                        "centroid_xy": pts[:, :2].mean(axis=0).tolist()})
 
 
 def _static_vehicle(box: Box3D) -> bool:
@@ -679,6 +685,43 @@ def _grow(lo: float, hi: float, target: float, sensor: float, proj: np.ndarray |
 
 # ----------------------------------------------------------------------------- the detector
 
+_VEHICLES = ("Car", "Van", "Truck")
+
+
+def align_sparse_boxes(boxes: list[Box3D], *, strong_points: int = 80, weak_points: int = 40,
+                       max_deg: float = 15.0) -> list[Box3D]:
+    """Headings of sparsely seen vehicles snapped to those of well-seen ones in the same scan.
+
+    Vehicles at an intersection drive and park along a few road directions; a box fitted to a
+    dozen points is a few degrees off. Each vehicle box with fewer than ``weak_points`` points
+    takes the nearest heading (mod 90 deg, so cross streets count) of the vehicles with at
+    least ``strong_points`` points when it is within ``max_deg``; it turns about the centroid
+    of its points, which stay where they were measured."""
+    strong = [b.yaw for b in boxes if b.label in _VEHICLES and b.extra.get("num_points", 0) >= strong_points]
+    if not strong:
+        return boxes
+    ref = np.asarray(strong)
+    out = []
+    for b in boxes:
+        if b.label not in _VEHICLES or b.extra.get("num_points", 0) >= weak_points:
+            out.append(b)
+            continue
+        d = np.angle(np.exp(4j * (ref - b.yaw))) / 4          # signed difference mod 90 deg
+        k = int(np.argmin(np.abs(d)))
+        delta = float(d[k])
+        if abs(delta) > np.radians(max_deg) or abs(delta) < 1e-9:
+            out.append(b)
+            continue
+        c, s_ = np.cos(delta), np.sin(delta)
+        pivot = np.asarray(b.extra.get("centroid_xy", b.center_xyz[:2]), dtype=float)
+        r = b.center_xyz[:2] - pivot
+        centre = b.center_xyz.copy()
+        centre[:2] = pivot + np.array([c * r[0] - s_ * r[1], s_ * r[0] + c * r[1]])
+        out.append(replace(b, center_xyz=centre, yaw=float(b.yaw + delta),
+                           extra={**b.extra, "aligned_deg": round(float(np.degrees(delta)), 2)}))
+    return out
+
+
 def deskew_points(points_xyz: np.ndarray, time_offset_ns: np.ndarray, stamp_ns: int,
                   trajectory: Trajectory) -> np.ndarray:
     """Points of a moving sensor's sweep expressed in its frame at ``stamp_ns``: each point is
@@ -767,6 +810,8 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
         scale = options.static_score_scale if static else 1.0
         boxes.append(replace(box, score=box.score * scale, frame_id="map",
                              extra={**box.extra, "static": static}))
+    if options.align_sparse:
+        boxes = align_sparse_boxes(boxes)
     if options.output_frame == "sensor":
         T_sensor_level = invert_T(T_level_sensor)
         boxes = [b.transformed(T_sensor_level, frame_id) for b in boxes]

@@ -151,6 +151,8 @@ def run_detect(config: DetectConfig, *, progress: Callable | None = None) -> Det
     meta: dict = {"detector": config.detector}
     # the detector (model checks, map) before the output folder: a bad model loses nothing
     detector = _make_detector(config) if config.detector != "results" else None
+    scans, total = (iter_input_scans(config.input, config.topic) if detector is not None
+                    else (iter([]), 0))
     out = prepare_output_dir(config.output, force=config.force, inputs=inputs)
     frames: list[Detections] = []
     names: list[str] | None = None
@@ -161,7 +163,6 @@ def run_detect(config: DetectConfig, *, progress: Callable | None = None) -> Det
         meta["frame_id"] = res.meta.get("frame_id", "lidar")
         meta["box_frame"] = res.meta.get("box_frame", "sensor")
     else:
-        scans, total = iter_input_scans(config.input, config.topic)
         detect_one, extra_meta = detector
         meta.update(extra_meta)
         it = scans if progress is None else progress(scans, total=total, description="detect")

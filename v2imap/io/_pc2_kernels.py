@@ -10,7 +10,7 @@ from numba import njit
 __all__ = ["xyz_f32_to_f64", "count_nonfinite_f32"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _xyz_kernel(words: np.ndarray, n: int, step: int, ox: int, oy: int, oz: int,
                 out: np.ndarray, finite: np.ndarray) -> int:
     bad = 0
@@ -47,14 +47,16 @@ def xyz_f32_to_f64(buf: np.ndarray, n: int, point_step: int, offsets: tuple[int,
     return out, finite, int(bad)
 
 
-@njit(cache=True)
-def _nonfinite_kernel(words: np.ndarray, n: int, step: int, ox: int, oy: int, oz: int) -> int:
+@njit(cache=True, nogil=True)  # extract's writer threads run it beside the reader
+def _nonfinite_kernel(bits: np.ndarray, n: int, step: int, ox: int, oy: int, oz: int) -> int:
+    # a float32 is NaN or +-Inf exactly when its 8 exponent bits are all ones: integer masks,
+    # no branches, so the loop runs at memory speed
+    m = np.uint32(0x7F800000)
     bad = 0
     for i in range(n):
         base = i * step
-        if not (np.isfinite(words[base + ox]) and np.isfinite(words[base + oy])
-                and np.isfinite(words[base + oz])):
-            bad += 1
+        e = max(bits[base + ox] & m, bits[base + oy] & m, bits[base + oz] & m)
+        bad += e == m
     return bad
 
 
@@ -63,7 +65,7 @@ def count_nonfinite_f32(buf: np.ndarray, n: int, point_step: int,
     """How many points have a NaN/Inf float32 coordinate (None: layout not aligned)."""
     if point_step % 4 or any(o % 4 for o in offsets) or buf.dtype != np.uint8:
         return None
-    words = buf[: (len(buf) // 4) * 4].view("<f4")
+    words = buf[: (len(buf) // 4) * 4].view("<u4")
     step = point_step // 4
     ox, oy, oz = (o // 4 for o in offsets)
     if n and (n - 1) * step + max(ox, oy, oz) >= len(words):

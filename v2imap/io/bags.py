@@ -97,6 +97,17 @@ def make_typestore(ros1: bool, extra: dict[str, str] | None = None) -> Any:
 
 
 _READ_STORES: dict[bool, Any] = {}
+_EXTRA_PARSED: dict[str, dict] = {}
+
+
+def _extra_types_ros2() -> dict[str, dict]:
+    """EXTRA_TYPES_ROS2 parsed once (each bag opened with its own definitions needs them)."""
+    if not _EXTRA_PARSED:
+        from rosbags.typesys import get_types_from_msg
+
+        for name, text in EXTRA_TYPES_ROS2.items():
+            _EXTRA_PARSED[name] = get_types_from_msg(text, name)
+    return _EXTRA_PARSED
 
 
 def _read_typestore(ros1: bool) -> Any:
@@ -403,6 +414,7 @@ class Bag:
         self.typestore: Any = None
         self.is_ros1 = False
         self.open_fault: str | None = None  # why rosbags' own reader could not open it
+        self._fast_pc2: bool | None = None
 
     # -- opening ---------------------------------------------------------------------------
     def open(self) -> Bag:
@@ -446,15 +458,14 @@ class Bag:
         self._stack.callback(reader.close)
         self._reader = reader
         self.typestore = reader.typestore
+        _mmap_sqlite(reader)
         if self.is_ros1 or not any(c.msgdef.data for c in reader.connections):
             return
         # a bag with its own definitions: add v2imap's extras that it may lack (same names win)
-        from rosbags.typesys import get_types_from_msg
-
         missing: dict = {}
-        for name, text in EXTRA_TYPES_ROS2.items():
+        for name, parsed in _extra_types_ros2().items():
             if name not in reader.typestore.types:
-                missing.update(get_types_from_msg(text, name))
+                missing.update(parsed)
         if missing:
             with contextlib.suppress(Exception):
                 reader.typestore.register(missing)
@@ -465,6 +476,10 @@ class Bag:
         self._salvage = None
 
     def __enter__(self) -> Bag:
+        # open_bag() has opened it already: ``with open_bag(p) as bag`` must not open (and
+        # parse metadata, build typestores) a second time
+        if self._reader is not None or self._salvage is not None:
+            return self
         return self.open()
 
     def __exit__(self, *exc: object) -> None:
@@ -577,6 +592,64 @@ class Bag:
         if self._salvage is not None:
             return self._salvage.deserialize(raw, msgtype)
         return self._reader.deserialize(raw, msgtype)
+
+    def deserializing_store(self, msgtype: str) -> Any:
+        """The typestore whose definition of ``msgtype`` :meth:`deserialize` uses."""
+        if self._salvage is not None:
+            s = self._salvage
+            return s.typestore if msgtype in s.typestore.types else s.default_typestore
+        return self._reader.typestore
+
+    def fast_pointcloud2(self) -> bool:
+        """True when this bag's PointCloud2 definition is the standard one, so that
+        :func:`pointcloud2.pointcloud2_from_bytes` may read its messages in place of
+        :meth:`deserialize` (which it then matches field for field)."""
+        if self._fast_pc2 is None:
+            try:
+                store = self.deserializing_store(POINTCLOUD2)
+                self._fast_pc2 = (_definition(store, POINTCLOUD2)
+                                  == _definition(_read_typestore(self.is_ros1), POINTCLOUD2))
+            except Exception:  # a store without the type or its parts: deserialise
+                self._fast_pc2 = False
+        return self._fast_pc2
+
+
+_SQLITE_MMAP_BYTES = 1 << 31
+
+
+def _mmap_sqlite(reader: Any) -> None:
+    """Let SQLite read a .db3 through mmap (the bag is read-only and immutable): the message
+    blobs are then copied once, from the OS page cache, instead of through SQLite's own page
+    cache as well. rosbags does not expose its connections, so this is best effort."""
+    for sub in getattr(reader, "readers", ()):
+        storage = getattr(sub, "storage", None)
+        for st in getattr(storage, "storages", None) or [storage]:
+            conn = getattr(st, "dbconn", None)
+            if conn is None:
+                continue
+            with contextlib.suppress(Exception):
+                conn.execute(f"PRAGMA mmap_size={_SQLITE_MMAP_BYTES}")
+
+
+def _definition(store: Any, msgtype: str) -> tuple:
+    """A message type's definition in ``store``, nested types expanded (names and base
+    types; constants left out), to compare two stores' definitions."""
+    consts, fields = store.fielddefs[msgtype]
+    out = []
+    for name, desc in fields:
+        out.append((name, _desc(store, desc)))
+    return tuple(out)
+
+
+def _desc(store: Any, desc: Any) -> Any:
+    kind, rest = desc
+    kind = int(kind)
+    if kind == 2:  # Nodetype.NAME: a nested message
+        return ("msg", _definition(store, rest))
+    if kind == 1:  # BASE
+        return ("base", tuple(rest))
+    sub, length = rest  # ARRAY / SEQUENCE
+    return (kind, _desc(store, sub), length)
 
 
 def _describe(exc: BaseException) -> str:

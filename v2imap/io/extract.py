@@ -189,17 +189,21 @@ def _select_topics(bag: Any, wanted: tuple[str, ...]) -> list[str]:
 
 def extract_bag(bag_path: str | os.PathLike, out: str | os.PathLike, config: ExtractConfig,
                 *, force: bool = False,
-                progress: Callable[[Iterable, int], Iterable] | None = None) -> ExtractResult:
+                progress: Callable[[Iterable, int], Iterable] | None = None,
+                writer_threads: int = 0) -> ExtractResult:
     """Extract a bag into the folder ``out`` (see the module docstring).
+
+    ``writer_threads > 0`` writes the binary PCDs of PointCloud2 topics on that many threads
+    while reading on (pays where cores are idle; on a busy 2-core machine inline is faster).
 
     The bag and the topics are checked before ``out`` is touched; an existing non-empty ``out``
     needs ``force``. ``config.yaml`` and ``summary.json`` are written beside ``index.csv``.
     A fault in the bag leaves ``result.fault`` set (see :func:`raise_for_fault`)."""
     from .. import __version__
-    from .atomic import prepare_output_dir, write_json, write_yaml
-    from .clouds import write_pcd, write_pcd_raw
+    from .atomic import prepare_output_dir
+    from .clouds import write_pcd
     from .images import camera_info_to_model, message_to_image, write_camera_info_yaml, write_png
-    from .pointcloud2 import pointcloud2_points_for_pcd, stamp_to_ns
+    from .pointcloud2 import pointcloud2_from_bytes, pointcloud2_pcd_view, stamp_to_ns
 
     t0 = time.perf_counter()
     try:
@@ -236,33 +240,42 @@ def extract_bag(bag_path: str | os.PathLike, out: str | os.PathLike, config: Ext
         items: Iterable[Any] = stream()
         if progress is not None:
             items = progress(items, total)
+        raw_pcd = config.pcd_encoding == "binary"
+        fast_parse = raw_pcd and bag.fast_pointcloud2()
+        writer = (_PcdWriter(keep_invalid=config.keep_invalid, workers=writer_threads)
+                  if raw_pcd else None)
+        folders: dict[str, str] = {}
         try:
             for m in items:
-                msg = bag.deserialize(m.msg, m.msgtype)
+                msg = None
+                if fast_parse and m.msgtype == POINTCLOUD2:
+                    # the point bytes stay where the bag read put them (see pointcloud2_from_bytes)
+                    msg = pointcloud2_from_bytes(m.msg, bag.is_ros1)
+                if msg is None:
+                    msg = bag.deserialize(m.msg, m.msgtype)
                 header = msg.header
                 stamp = stamp_to_ns(header.stamp)
-                folder = topic_folder(m.topic)
+                folder = folders.get(m.topic)
+                if folder is None:
+                    folder = folders[m.topic] = topic_folder(m.topic)
                 row = IndexRow(stamp, m.bag_stamp_ns, m.topic, m.msgtype, str(header.frame_id), "")
                 if m.msgtype in SCAN_TYPES:
                     name = _unique(f"{folder}/{stamp}", ".pcd", used_names)
-                    raw_points = None
-                    if m.msgtype == POINTCLOUD2 and config.pcd_encoding == "binary":
+                    view = None
+                    if m.msgtype == POINTCLOUD2 and raw_pcd:
                         # the common case: the message's point bytes go into the PCD as they
                         # are (fields under the driver's names; reading maps them)
-                        raw_points = pointcloud2_points_for_pcd(
-                            msg, keep_invalid=config.keep_invalid,
-                            where=f"{m.msgtype} on {m.topic}")
-                    if raw_points is not None:
-                        write_pcd_raw(out / name, raw_points, fsync=False)
-                        n_points = len(raw_points)
+                        view = pointcloud2_pcd_view(msg, where=f"{m.msgtype} on {m.topic}")
+                    row.file = name
+                    if view is not None:
+                        writer.submit(out / name, view, msg, row)  # sets row.points
                     else:
                         m.msg = msg
                         scan = message_to_scan(m, keep_invalid=config.keep_invalid,
                                                model=config.velodyne_model)
                         write_pcd(out / name, scan, encoding=config.pcd_encoding, fsync=False)
-                        n_points = len(scan)
-                    row.file, row.points = name, n_points
-                    result.points += n_points
+                        row.points = len(scan)
+                        result.points += row.points
                 elif m.msgtype in IMAGE_TYPES:
                     img, enc = message_to_image(msg, m.msgtype, where=f"{m.msgtype} on {m.topic}")
                     name = _unique(f"{folder}/{stamp}", ".png", used_names)
@@ -286,19 +299,34 @@ def extract_bag(bag_path: str | os.PathLike, out: str | os.PathLike, config: Ext
         except BagReadError as exc:
             result.fault = exc.detail
         finally:
+            # every queued PCD is on disk (or its error raised) before the index names it
+            write_error = writer.close() if writer is not None else None
+            if writer is not None:
+                written = [r for r in writer.rows if r.points is not None]
+                result.points += sum(r.points for r in written)
+                if len(written) < len(writer.rows):  # a failed write: no row for its file
+                    failed = {id(r) for r in writer.rows if r.points is None}
+                    for r in result.rows:
+                        if id(r) in failed:
+                            result.per_topic[r.topic] -= 1
+                    result.rows = [r for r in result.rows if id(r) not in failed]
             result.rows.sort(key=lambda r: (r.bag_stamp_ns, r.topic))
-            write_index(out / INDEX_NAME, result.rows)
+            # no fsync for the metadata either: the PCDs it lists are not fsynced (atomic
+            # renames keep every file whole; durability is the file system's)
+            write_index(out / INDEX_NAME, result.rows, fsync=False)
             result.seconds = time.perf_counter() - t0
             cfg = {"bag": str(bag_path), "output": str(out), **_asdict(config)}
-            write_yaml(out / "config.yaml", cfg)
-            write_json(out / "summary.json", {
+            _write_text(out / "config.yaml", _yaml_text(cfg))
+            _write_text(out / "summary.json", _json_text({
                 "command": "extract", "version": __version__, "inputs": [str(bag_path)],
                 "bag_start_ns": bag.start_ns, "bag_end_ns": bag.end_ns,
                 "frames": result.frames, "points": result.points,
                 "per_topic": result.per_topic, "seconds": round(result.seconds, 4),
                 "frames_per_s": round(result.frames / result.seconds, 2)
                 if result.seconds > 0 else None,
-                "fault": result.fault, "salvaged": bag.salvaged})
+                "fault": result.fault, "salvaged": bag.salvaged}))
+            if write_error is not None:
+                raise write_error
     return result
 
 
@@ -328,3 +356,131 @@ def _unique(stem: str, suffix: str, used: set[str]) -> str:
         name = f"{stem}_{k}{suffix}"
     used.add(name)
     return name
+
+
+def _write_text(path: Path, text: str) -> None:
+    from .atomic import atomic_write
+
+    with atomic_write(path, "w", fsync=False) as fh:
+        fh.write(text)
+
+
+def _yaml_text(obj: Any) -> str:
+    import yaml
+
+    from .atomic import _jsonable
+
+    return yaml.safe_dump(_jsonable(obj), sort_keys=False)
+
+
+def _json_text(obj: Any) -> str:
+    import json
+
+    from .atomic import _jsonable
+
+    return json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n"
+
+
+class _PcdWriter:
+    """Binary PCDs of PointCloud2 views, written inline (``workers=0``) or on threads.
+
+    Each job drops the NaN/Inf points (a numba count that releases the GIL) unless
+    ``keep_invalid``, prefixes the PCD header (built once per layout and size) and writes the
+    message's point bytes as they lie in the read buffer (``atomic_write``: a temporary file,
+    then a rename; no fsync).
+
+    ``workers > 0`` overlaps the writes with the next message's read (file writes release the
+    GIL), at most ``2 * workers + 1`` jobs queued (each holds its message's bytes, so memory
+    stays bounded). On the 2-core shared machine this was measured slower than writing inline
+    (thread hand-offs cost more CPU than the overlap saves when no core is idle; see
+    docs/readme/10-io.md), so extract writes inline unless asked. The first failed write is
+    raised (inline: at once; threads: from a later :meth:`submit`, or returned by
+    :meth:`close`, which always waits for every job first)."""
+
+    def __init__(self, *, keep_invalid: bool, workers: int = 0) -> None:
+        self.keep_invalid = keep_invalid
+        self.rows: list[IndexRow] = []
+        self._headers: dict[tuple, bytes] = {}
+        self._futures: list[Any] = []
+        self._pool: Any = None
+        if workers > 0:
+            import threading
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=workers,
+                                            thread_name_prefix="v2imap-pcd")
+            self._slots = threading.BoundedSemaphore(2 * workers + 1)
+
+    def submit(self, path: Path, view: np.ndarray, msg: Any, row: IndexRow) -> None:
+        self.rows.append(row)  # row.points stays None unless its file is written
+        if self._pool is None:
+            self._job(path, view, msg, row)
+            return
+        self._raise_first_error()
+        self._slots.acquire()
+        try:
+            fut = self._pool.submit(self._job, path, view, msg, row)
+        except BaseException:
+            self._slots.release()
+            raise
+        fut.add_done_callback(lambda _f: self._slots.release())
+        self._futures.append(fut)
+
+    def _job(self, path: Path, view: np.ndarray, msg: Any, row: IndexRow) -> None:
+        from .atomic import atomic_write
+        from .pointcloud2 import drop_nonfinite_for_pcd
+
+        arr = view if self.keep_invalid else drop_nonfinite_for_pcd(view, msg)
+        n = len(arr)
+        key = (arr.dtype, n)
+        header = self._headers.get(key)
+        if header is None:
+            header = pcd_raw_header(arr.dtype, n).encode("ascii")
+            if len(self._headers) < 1024:  # dict assignment is atomic under the GIL
+                self._headers[key] = header
+        body = np.ascontiguousarray(arr).view(np.uint8).reshape(-1) if n else b""
+        with atomic_write(path, "wb", fsync=False) as fh:
+            fh.write(header)
+            fh.write(memoryview(body))
+        row.points = n
+
+    def _raise_first_error(self) -> None:
+        for fut in self._futures:
+            if fut.done() and fut.exception() is not None:
+                raise fut.exception()
+        self._futures = [f for f in self._futures if not f.done()]
+
+    def close(self) -> BaseException | None:
+        """Wait for every job; the first write error (those rows get no file), or None."""
+        if self._pool is None:
+            return None
+        self._pool.shutdown(wait=True)
+        errors = [f.exception() for f in self._futures if f.exception() is not None]
+        self._futures = []
+        return errors[0] if errors else None
+
+
+def pcd_raw_header(dt: np.dtype, n: int) -> str:
+    """The header ``clouds.write_pcd_raw`` writes for ``n`` points of dtype ``dt`` (gaps as
+    ``_`` padding fields; a test compares the two)."""
+    from .clouds import _pcd_header_text
+
+    fields = sorted((dt.fields[name][1], name, dt.fields[name][0]) for name in dt.names)
+    names, dtypes, counts = [], [], []
+    pos = 0
+    for off, name, sub in fields:
+        if off < pos or sub.base.byteorder == ">":
+            raise UsageError("PCD cannot describe overlapping or big-endian fields")
+        if off > pos:
+            names.append("_")
+            dtypes.append(np.dtype(np.uint8))
+            counts.append(off - pos)
+        names.append(name)
+        dtypes.append(sub.base)
+        counts.append(int(np.prod(sub.shape)) if sub.shape else 1)
+        pos = off + sub.itemsize
+    if pos < dt.itemsize:
+        names.append("_")
+        dtypes.append(np.dtype(np.uint8))
+        counts.append(dt.itemsize - pos)
+    return _pcd_header_text(names, dtypes, counts, n, 1, "binary", (0, 0, 0, 1, 0, 0, 0))

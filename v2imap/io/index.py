@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from ..errors import FormatError, InputError
-from .atomic import write_text
+from .atomic import atomic_write
 
 __all__ = ["IndexRow", "INDEX_COLUMNS", "write_index", "read_index", "INDEX_NAME"]
 
@@ -37,15 +37,17 @@ class IndexRow:
 INDEX_COLUMNS = [f.name for f in fields(IndexRow)]
 
 
-def write_index(path: str | os.PathLike, rows: list[IndexRow]) -> None:
-    """Write index.csv atomically, rows in the order given."""
+def write_index(path: str | os.PathLike, rows: list[IndexRow], *, fsync: bool = True) -> None:
+    """Write index.csv atomically, rows in the order given (``fsync=False``: atomic, but
+    not forced to disk before the rename; extract's files are not either)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(INDEX_COLUMNS)
     for r in rows:
         d = asdict(r)
         w.writerow(["" if d[c] is None else d[c] for c in INDEX_COLUMNS])
-    write_text(path, buf.getvalue())
+    with atomic_write(path, "w", fsync=fsync) as fh:
+        fh.write(buf.getvalue())
 
 
 def read_index(path: str | os.PathLike) -> list[IndexRow]:

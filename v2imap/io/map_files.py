@@ -172,7 +172,7 @@ def write_tiles(mapdir: str | os.PathLike, points_local: np.ndarray, intensity: 
     change = np.nonzero(np.any(np.diff(ij_sorted, axis=0) != 0, axis=1))[0] + 1
     starts = np.concatenate([[0], change])
     ends = np.concatenate([change, [len(order)]])
-    for s, e in zip(starts, ends):
+    for s, e in zip(starts, ends, strict=True):
         sel = order[s:e]
         x0, y0 = ij_sorted[s] * tile_size
         name = f"{prefix}_{_fmt_coord(x0)}_{_fmt_coord(y0)}.pcd"
@@ -273,7 +273,7 @@ def read_package(path: str | os.PathLike) -> MapData:
 
 def render_preview(points_local: np.ndarray, intensity: np.ndarray,
                    trajectory_local_xy: list[np.ndarray], *, title: str = "",
-                   max_pixels: int = 1400) -> bytes:
+                   max_pixels: int = 600, min_cell: float = 0.25) -> bytes:
     """PNG bytes: bird's-eye maximum height (left) and mean intensity (right), each with the
     sensor trajectories drawn (one line per input)."""
     import matplotlib
@@ -283,11 +283,15 @@ def render_preview(points_local: np.ndarray, intensity: np.ndarray,
 
     pts = np.asarray(points_local)
     fig, axes = plt.subplots(1, 2, figsize=(14, 7), dpi=110)
+    cmap_h = matplotlib.colormaps["viridis"].copy()
+    cmap_i = matplotlib.colormaps["gray"].copy()
+    for cm in (cmap_h, cmap_i):
+        cm.set_bad("black")
     if len(pts):
         lo = pts[:, :2].min(axis=0)
         hi = pts[:, :2].max(axis=0)
         extent = max(float((hi - lo).max()), 1.0)
-        cell = max(extent / max_pixels, 0.05)
+        cell = max(extent / max_pixels, min_cell)
         ij = np.floor((pts[:, :2] - lo) / cell).astype(np.int64)
         w, h = ij.max(axis=0) + 1
         flat = ij[:, 1] * w + ij[:, 0]
@@ -300,15 +304,15 @@ def render_preview(points_local: np.ndarray, intensity: np.ndarray,
         inten = np.where(icnt > 0, isum / np.maximum(icnt, 1), np.nan)
         ext = (lo[0], lo[0] + w * cell, lo[1], lo[1] + h * cell)
         z_lo, z_hi = np.nanpercentile(height, [2, 98]) if np.isfinite(height).any() else (0, 1)
-        im0 = axes[0].imshow(height.reshape(h, w), origin="lower", extent=ext, cmap="viridis",
+        im0 = axes[0].imshow(height.reshape(h, w), origin="lower", extent=ext, cmap=cmap_h,
                              vmin=z_lo, vmax=max(z_hi, z_lo + 1e-3), interpolation="nearest")
         fig.colorbar(im0, ax=axes[0], fraction=0.046, label="max height (m)")
         finite_i = inten[np.isfinite(inten)]
         i_hi = np.percentile(finite_i, 98) if len(finite_i) else 1.0
-        im1 = axes[1].imshow(inten.reshape(h, w), origin="lower", extent=ext, cmap="gray",
+        im1 = axes[1].imshow(inten.reshape(h, w), origin="lower", extent=ext, cmap=cmap_i,
                              vmin=0, vmax=max(i_hi, 1e-6), interpolation="nearest")
         fig.colorbar(im1, ax=axes[1], fraction=0.046, label="mean intensity")
-    for ax, name in zip(axes, ("height", "intensity")):
+    for ax, name in zip(axes, ("height", "intensity"), strict=True):
         for k, xy in enumerate(trajectory_local_xy):
             if len(xy):
                 ax.plot(xy[:, 0], xy[:, 1], "-", color="red" if k == 0 else f"C{k + 1}", lw=1.2)

@@ -31,7 +31,8 @@ from .clouds import canonical_fields
 __all__ = ["POINTFIELD_DTYPES", "pointcloud2_dtype", "pointcloud2_to_array",
            "pointcloud2_points_for_pcd",
            "pointcloud2_to_scan", "scan_to_pointcloud2", "make_header", "stamp_to_ns",
-           "CloudLayout", "pointcloud2_layout"]
+           "CloudLayout", "pointcloud2_layout", "RawPointCloud2", "pointcloud2_from_bytes",
+           "pointcloud2_pcd_view", "drop_nonfinite_for_pcd"]
 
 # sensor_msgs/PointField datatype constants
 POINTFIELD_DTYPES: dict[int, np.dtype] = {
@@ -110,13 +111,32 @@ def pointcloud2_dtype(fields: list[Any], point_step: int, is_bigendian: bool,
         raise FormatError(f"{where}: inconsistent field layout ({exc})") from None
 
 
+_DTYPE_CACHE: dict[tuple, np.dtype] = {}
+
+
+def _cached_dtype(msg: Any, point_step: int, where: str) -> np.dtype:
+    """pointcloud2_dtype, built once per layout (a scan topic repeats one layout, and
+    building a structured dtype costs more than viewing the points)."""
+    try:
+        key = (tuple((str(f.name), int(f.offset), int(f.datatype), int(f.count))
+                     for f in msg.fields), point_step, bool(msg.is_bigendian))
+    except (TypeError, ValueError, AttributeError):
+        return pointcloud2_dtype(list(msg.fields), point_step, bool(msg.is_bigendian), where)
+    dt = _DTYPE_CACHE.get(key)
+    if dt is None:
+        dt = pointcloud2_dtype(list(msg.fields), point_step, bool(msg.is_bigendian), where)
+        if len(_DTYPE_CACHE) < 256:  # bounded: fuzzed or odd bags must not grow it
+            _DTYPE_CACHE[key] = dt
+    return dt
+
+
 def pointcloud2_to_array(msg: Any, where: str = "PointCloud2") -> np.ndarray:
     """A (height*width,) structured view of the message's points (no copy where possible)."""
     height, width = int(msg.height), int(msg.width)
     point_step, row_step = int(msg.point_step), int(msg.row_step)
     if height < 0 or width < 0 or height * width > _MAX_POINTS:
         raise FormatError(f"{where}: height {height} x width {width} is not a cloud size")
-    dt = pointcloud2_dtype(list(msg.fields), point_step, bool(msg.is_bigendian), where)
+    dt = _cached_dtype(msg, point_step, where)
     data = msg.data
     buf = data if isinstance(data, np.ndarray) else np.frombuffer(bytes(data), np.uint8)
     buf = buf.reshape(-1).view(np.uint8)
@@ -232,21 +252,49 @@ def pointcloud2_points_for_pcd(msg: Any, *, keep_invalid: bool = False,
     they are (see ``clouds.write_pcd_raw``), or None when the layout needs the general path
     (big-endian, row padding, overlapping or unnamed fields, no float x y z). Points with a
     NaN/Inf coordinate are dropped unless ``keep_invalid``; field names stay the driver's."""
+    arr = pointcloud2_pcd_view(msg, where)
+    if arr is None or keep_invalid:
+        return arr
+    return drop_nonfinite_for_pcd(arr, msg)
+
+
+def pointcloud2_pcd_view(msg: Any, where: str = "PointCloud2") -> np.ndarray | None:
+    """:func:`pointcloud2_points_for_pcd` without the NaN/Inf check: a view of the points
+    (no copy for one row), or None when the layout needs the general path."""
     if bool(msg.is_bigendian):
         return None
     arr = pointcloud2_to_array(msg, where)
+    if not _pcd_layout_ok(arr.dtype, len(msg.fields)):
+        return None
+    return arr
+
+
+_PCD_LAYOUT_OK: dict[np.dtype, bool] = {}
+
+
+def _pcd_layout_ok(dt: np.dtype, nfields: int) -> bool:
+    key = (dt, nfields)
+    ok = _PCD_LAYOUT_OK.get(key)
+    if ok is None:
+        names = dt.names or ()
+        spans = sorted((dt.fields[n][1], dt.fields[n][1] + dt.fields[n][0].itemsize)
+                       for n in names)
+        ok = not (any(c not in names for c in _XYZ_NAMES) or len(set(names)) != nfields
+                  or any(not n or n.startswith("_") for n in names)
+                  or any(b[0] < a[1] for a, b in zip(spans, spans[1:], strict=False))
+                  or any(dt.fields[c][0].ndim or dt.fields[c][0].kind != "f"
+                         for c in _XYZ_NAMES))
+        if len(_PCD_LAYOUT_OK) < 256:
+            _PCD_LAYOUT_OK[key] = ok
+    return ok
+
+
+def drop_nonfinite_for_pcd(arr: np.ndarray, msg: Any) -> np.ndarray:
+    """``arr`` (from :func:`pointcloud2_pcd_view` of ``msg``) less the points with a NaN/Inf
+    coordinate; ``arr`` itself when there are none. The usual layout is counted by a numba
+    pass that releases the GIL (extract runs it on its writer threads)."""
     dt = arr.dtype
-    names = dt.names or ()
-    if any(c not in names for c in _XYZ_NAMES) or len(set(names)) != len(msg.fields):
-        return None
-    if any(not n or n.startswith("_") for n in names):
-        return None
-    spans = sorted((dt.fields[n][1], dt.fields[n][1] + dt.fields[n][0].itemsize) for n in names)
-    if any(b[0] < a[1] for a, b in zip(spans, spans[1:], strict=False)):
-        return None
-    if any(dt.fields[c][0].ndim or dt.fields[c][0].kind != "f" for c in _XYZ_NAMES):
-        return None
-    if not keep_invalid and len(arr) >= _NUMBA_MIN_POINTS and arr.base is not None:
+    if len(arr) >= _NUMBA_MIN_POINTS and arr.base is not None:
         data = msg.data
         if (isinstance(data, np.ndarray) and data.dtype == np.uint8 and data.flags.c_contiguous
                 and all(dt.fields[c][0] == np.dtype("<f4") for c in _XYZ_NAMES)
@@ -258,7 +306,7 @@ def pointcloud2_points_for_pcd(msg: Any, *, keep_invalid: bool = False,
                                       tuple(int(dt.fields[c][1]) for c in _XYZ_NAMES))
             if bad == 0:
                 return arr
-    if not keep_invalid and len(arr):
+    if len(arr):
         x, y, z = arr["x"], arr["y"], arr["z"]
         with np.errstate(over="ignore", invalid="ignore"):
             total = x + y + z  # finite exactly when all three are, unless it overflows
@@ -342,3 +390,127 @@ def scan_to_pointcloud2(scan: Scan, typestore: Any, *, stamp_ns: int | None = No
     return PointCloud2(header=header, height=1, width=n, fields=fields, is_bigendian=False,
                        point_step=point_step, row_step=point_step * n, data=data,
                        is_dense=bool(np.isfinite(scan.points_xyz).all()))
+
+
+# --------------------------------------------------------------------------------------------
+# PointCloud2 straight from its serialised bytes
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Time:
+    sec: int
+    nanosec: int
+
+
+@dataclass(frozen=True)
+class _Header:
+    stamp: _Time
+    frame_id: str
+    seq: int = 0
+
+
+@dataclass(frozen=True)
+class _Field:
+    name: str
+    offset: int
+    datatype: int
+    count: int
+
+
+@dataclass(frozen=True)
+class RawPointCloud2:
+    """A PointCloud2 read straight from its bytes: the attributes of rosbags' message class,
+    with ``data`` a uint8 view into the serialised buffer (no copy)."""
+
+    header: _Header
+    height: int
+    width: int
+    fields: tuple[_Field, ...]
+    is_bigendian: bool
+    point_step: int
+    row_step: int
+    data: np.ndarray
+    is_dense: bool
+
+
+def pointcloud2_from_bytes(raw: bytes | memoryview, ros1: bool) -> RawPointCloud2 | None:
+    """Parse a serialised ``sensor_msgs/PointCloud2`` (CDR for ROS 2, the ROS 1 wire format
+    for ``ros1``) by its fixed layout, or None when the bytes do not hold one exactly (the
+    caller then uses rosbags' deserialiser, which says what is wrong).
+
+    rosbags' own deserialiser first copies the whole CDR body (``rawdata[4:]``); this reads
+    the few header words with ``struct`` and views the point bytes where they lie. Only valid
+    for the standard definition of the message (the caller checks the bag's)."""
+    import struct
+
+    mv = memoryview(raw).cast("B") if not isinstance(raw, bytes) else raw
+    size = len(mv)
+    try:
+        if ros1:
+            base, order, align = 0, "<", False
+            pos = 0
+        else:
+            if size < 4 or mv[0] != 0 or mv[1] not in (0, 1):
+                return None
+            base, order, align = 4, "<" if mv[1] else ">", True
+            pos = 4
+        u32 = struct.Struct(order + "I")
+        i32 = struct.Struct(order + "i")
+
+        def al(p: int, a: int) -> int:
+            return base + ((p - base + a - 1) & -a) if align else p
+
+        def string(p: int) -> tuple[str, int]:
+            p = al(p, 4)
+            n = u32.unpack_from(mv, p)[0]
+            p += 4
+            if p + n > size:
+                raise ValueError
+            if align:  # CDR strings carry their NUL terminator in the length
+                if n < 1 or mv[p + n - 1] != 0:
+                    raise ValueError
+                text = bytes(mv[p:p + n - 1]).decode()
+            else:
+                text = bytes(mv[p:p + n]).decode()
+            return text, p + n
+
+        seq = 0
+        if ros1:
+            seq = u32.unpack_from(mv, pos)[0]
+            pos += 4
+        pos = al(pos, 4)
+        sec = i32.unpack_from(mv, pos)[0]
+        nsec = u32.unpack_from(mv, pos + 4)[0]
+        frame_id, pos = string(pos + 8)
+        pos = al(pos, 4)
+        height, width, nfields = struct.unpack_from(order + "III", mv, pos)
+        pos += 12
+        if nfields * (9 if ros1 else 13) > size - pos:
+            return None
+        fields = []
+        for _ in range(nfields):
+            name, pos = string(pos)
+            pos = al(pos, 4)
+            offset = u32.unpack_from(mv, pos)[0]
+            datatype = mv[pos + 4]
+            pos = al(pos + 5, 4)
+            count = u32.unpack_from(mv, pos)[0]
+            pos += 4
+            fields.append(_Field(name, offset, int(datatype), count))
+        is_bigendian = bool(mv[pos])
+        pos = al(pos + 1, 4)
+        point_step, row_step, ndata = struct.unpack_from(order + "III", mv, pos)
+        pos += 12
+        if pos + ndata + 1 > size:
+            return None
+        data = np.frombuffer(mv, dtype=np.uint8, count=ndata, offset=pos)
+        pos += ndata
+        is_dense = bool(mv[pos])
+        pos += 1
+    except (struct.error, IndexError, ValueError, UnicodeDecodeError):
+        return None
+    # rosbags' size checks: ROS 1 exactly, CDR up to 3 bytes of end padding
+    if (pos != size) if ros1 else (pos + 3 < size):
+        return None
+    return RawPointCloud2(_Header(_Time(sec, nsec), frame_id, seq), height, width,
+                          tuple(fields), is_bigendian, point_step, row_step, data, is_dense)

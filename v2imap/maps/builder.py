@@ -70,6 +70,8 @@ __all__ = [
     "iter_input_scans",
     "deskew_points",
     "voxel_centroids",
+    "ground_mask",
+    "load_options_file",
 ]
 
 log = logging.getLogger("v2imap")
@@ -162,6 +164,13 @@ class BuildMapOptions:
             raise UsageError("max_consecutive_failures must be at least 1")
         if self.checkpoint_every < 0:
             raise UsageError("checkpoint_every must be >= 0")
+        for name in ("coarse_to_fine", "static_coarse_to_fine", "entry_coarse_to_fine"):
+            for c in getattr(self, name):
+                f = float(c) / self.resolution
+                if not (c > 0 and abs(f - round(f)) < 1e-6):
+                    raise UsageError(f"{name} level {c:g} m is not an integer multiple of the "
+                                     f"resolution {self.resolution:g} m: choose multiples "
+                                     f"(e.g. 2x, 4x) or set {name}: []")
 
     def ndt_options(self, static: bool = False):
         from .ndt import NdtOptions
@@ -818,8 +827,8 @@ class MapBuilder:
         opts = self.options
         if seg.mode != "unknown" or seg.kept < opts.auto_frames + 1:
             return
-        mine = [T for T, i in zip(self.poses, self.pose_inputs) if i == seg.index][: opts.auto_frames + 1]
-        steps = [_pose_delta(a, b) for a, b in zip(mine[:-1], mine[1:])]
+        mine = [T for T, i in zip(self.poses, self.pose_inputs, strict=True) if i == seg.index][: opts.auto_frames + 1]
+        steps = [_pose_delta(a, b) for a, b in zip(mine[:-1], mine[1:], strict=True)]
         static = all(m < opts.static_motion_m and d < opts.static_motion_deg for m, d in steps)
         seg.mode = "static" if static else "moving"
         log.info("input %d: %s sensor", seg.index, seg.mode)
@@ -1119,7 +1128,7 @@ def iter_input_scans(spec: InputSpec, *, skip: int = 0) -> Iterator[Scan]:
         files, stamps = _index_scans(index, spec.topic)
         from ..io.clouds import read_cloud
 
-        for i, (f, s) in enumerate(zip(files, stamps)):
+        for i, (f, s) in enumerate(zip(files, stamps, strict=True)):
             if i < skip:
                 continue
             if not f.is_file():
@@ -1363,8 +1372,14 @@ def _write_outputs(out: Path, job: BuildMapJob, builder: MapBuilder, seconds: fl
                    keep_result: bool = False) -> BuildMapSummary:
     from .. import __version__
     from ..io.atomic import write_bytes, write_json, write_yaml
-    from ..io.map_files import (render_preview, write_map_cloud, write_map_yaml, write_package,
-                                write_scores_csv, write_tiles)
+    from ..io.map_files import (
+        render_preview,
+        write_map_cloud,
+        write_map_yaml,
+        write_package,
+        write_scores_csv,
+        write_tiles,
+    )
     from ..io.poses import write_tum
 
     res = builder.result()

@@ -4,7 +4,8 @@ exact ground truth (used by the stage, the tests and ``bench/bench_build_map.py`
 Figures:
 * ``surface RMS``: RMS distance of map points to the true surfaces — the static scene meshes
   plus the objects that do not move during the recording (parked and queued cars are real
-  surfaces of the map), from Open3D's exact point-to-triangle distance.
+  surfaces of the map) and movers that have stood still for the last 10 frames (a cyclist
+  that reached the end of its path), from Open3D's exact point-to-triangle distance.
 * ``ghost fraction``: share of map points inside the volume swept by the moving objects
   (their boxes at every frame stamp and 3 instants between stamps, grown by 0.1 m on the sides
   and top since points on a car's surface lie on its box faces; the bottom 0.1 m of each box is
@@ -43,7 +44,7 @@ def moving_actors(scn) -> list:
 def surface_distances(points_world: np.ndarray, scn, *, exclude_track_ids: tuple[int, ...] = ()
                       ) -> np.ndarray:
     """Distance (m) of each point to the nearest true surface: static meshes plus the meshes of
-    objects that stand still for the whole recording."""
+    objects that stand still for the whole recording or for its last 10 frames."""
     from .._open3d import import_open3d
 
     o3d = import_open3d()
@@ -51,10 +52,20 @@ def surface_distances(points_world: np.ndarray, scn, *, exclude_track_ids: tuple
     meshes = [m for m in scn.scene.meshes if m.kind == "static"]
     moving = {a.track_id for a in moving_actors(scn)}
     t0 = scn.seconds(int(scn.stamps_ns[0]))
+    st = scn.stamps_ns
+    t_end = scn.seconds(int(st[-1]))
+    t_before = scn.seconds(int(st[max(len(st) - 11, 0)]))
     for a in scn.actors:
-        if a.track_id in moving or a.track_id in exclude_track_ids:
+        if a.track_id in exclude_track_ids:
             continue
-        meshes.append(a.mesh.posed(a.T_world_object(t0, scn.layout)))
+        if a.track_id not in moving:
+            meshes.append(a.mesh.posed(a.T_world_object(t0, scn.layout)))
+            continue
+        # a mover that has stood still for the last 10 frames (it reached the end of its path)
+        # is a real surface of the scene as it is at the end of the recording
+        T_end = a.T_world_object(t_end, scn.layout)
+        if np.linalg.norm(T_end[:3, 3] - a.T_world_object(t_before, scn.layout)[:3, 3]) < 1e-6:
+            meshes.append(a.mesh.posed(T_end))
     for m in meshes:
         if len(m.triangles):
             rs.add_triangles(o3d.core.Tensor(m.vertices.astype(np.float32)),
@@ -78,17 +89,17 @@ def ghost_mask(points_world: np.ndarray, scn, *, floor_margin: float = 0.1, subs
     for a in moving_actors(scn):
         if a.track_id in exclude_track_ids:
             continue
-        l, w, h = a.size_lwh
+        length, w, h = a.size_lwh
         for t in times:
             T = a.T_world_object(float(t), scn.layout)
             c = T[:3, 3]
-            near = np.abs(pts[:, 0] - c[0]) < l + w
-            near &= np.abs(pts[:, 1] - c[1]) < l + w
+            near = np.abs(pts[:, 0] - c[0]) < length + w
+            near &= np.abs(pts[:, 1] - c[1]) < length + w
             if not near.any():
                 continue
             q = (pts[near] - c) @ T[:3, :3]
             m = surface_margin
-            hit = (np.abs(q[:, 0]) < l / 2 + m) & (np.abs(q[:, 1]) < w / 2 + m)
+            hit = (np.abs(q[:, 0]) < length / 2 + m) & (np.abs(q[:, 1]) < w / 2 + m)
             hit &= (q[:, 2] > -h / 2 + floor_margin) & (q[:, 2] < h / 2 + m)
             idx = np.flatnonzero(near)
             inside[idx[hit]] = True

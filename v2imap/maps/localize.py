@@ -26,11 +26,20 @@ Pipeline per frame
 5. Dropped or empty frames are bridged by the prediction (state ``bridged``) with a growing
    covariance.
 
-Global search (no initial pose): hypotheses on every drivable cell of the map (ground seen,
-no obstacle) within the region, any heading; a coarse-to-fine cascade of bird's-eye
-likelihood fields (1 m → 0.5 m → 0.25 m cells) prunes them, the survivors are scored with
-NDT at the coarse resolution, the best few aligned with full NDT, and the winner must pass the
-health gates and beat the runner-up.
+Global search (no initial pose): hypotheses on every drivable 2 m cell of the map (ground
+seen or near, no obstacle 0.3–2.5 m high) within the region, every 8° of heading; a cascade of
+bird's-eye likelihood fields of the 0.5–3 m structure band (1 m cells blurred 2 m, then 1 m,
+0.5 m, 0.25 m; 5×5×5 sub-grids around the survivors) prunes them, the survivors are scored
+with NDT at 2 m, the best few (by NDT and by bird's-eye score) are aligned, and the winner —
+ranked by the 2 m NVTL of its non-ground points — must pass the gates and beat a distinct
+runner-up by ``ambiguity_ratio``; otherwise the frame stays ``uninitialized`` and the next one
+tries again.
+
+Start-up: the first sweep cannot be deskewed (no velocity yet); when the second arrives, the
+velocity and both poses are estimated jointly (deskew with the velocity between the two poses,
+re-align both, repeat; the first guess is planar forward motion) and the first frame's result
+is revised in place. While tracking, NDT's roll and pitch are blended with the prediction
+(``attitude_gain``), their noisiest axes on a sparse roadside map.
 """
 
 from __future__ import annotations
@@ -125,7 +134,7 @@ class LocalizeOptions:
     rotation_epsilon: float = 0.0005       # rad
     deskew: bool = True                   # undo motion within the sweep (per-point time)
     forward_motion_start: bool = True     # first velocity guess: along the LiDAR x axis only
-    attitude_gain: float = 1.0            # <1: blend NDT roll/pitch with the prediction
+    attitude_gain: float = 0.4            # <1: blend NDT roll/pitch with the prediction
     # health gates
     min_nvtl: float = 0.2                 # absolute NVTL floor (max is 2.2 at 1 m)
     nvtl_ratio: float = 0.7               # ... and vs the median of the last accepted frames
@@ -160,7 +169,7 @@ class LocalizeOptions:
     keep_fine: int = 10
     keep_ndt: int = 3                     # distinct hypotheses aligned with NDT
     search_points: int = 2000             # NDT points per hypothesis
-    ambiguity_ratio: float = 1.02         # winner's NVTL must beat a distinct runner-up by this
+    ambiguity_ratio: float = 1.05         # winner's NVTL must beat a distinct runner-up by this
     region: SearchRegion | None = None
     seed: int = 0
 
@@ -860,6 +869,16 @@ class Localizer:
             best.T_map_lidar = best.result.T_target_source
         return out
 
+    def find_pose(self, points_xyz: np.ndarray, *, centre_T: np.ndarray | None = None,
+                  radius: float | None = None, yaw_half_deg: float | None = None
+                  ) -> tuple[Hypothesis | None, str, list[Hypothesis]]:
+        """One-shot pose search for a single scan (no tracking state is changed): the winning
+        hypothesis (or None), why there is none, and every aligned hypothesis."""
+        prep = prepare_scan(points_xyz, self.o, self.rng)
+        hyps = self.search(prep, centre_T=centre_T, radius=radius, yaw_half_deg=yaw_half_deg)
+        best, why = self._pick(hyps, 0, global_=centre_T is None)
+        return best, why, hyps
+
     def _pick(self, hyps: list[Hypothesis], stamp_ns: int, *, global_: bool) -> tuple[Hypothesis | None, str]:
         """The first hypothesis that passes the gates (no jump check) and is not ambiguous.
 
@@ -928,6 +947,8 @@ class Localizer:
                         self._redo_with_deskew(scan, fr)
                         dt = (fr.stamp_ns - f0.stamp_ns) * 1e-9
                         v = log_se3(invert_T(f0.T_map_lidar) @ fr.T_map_lidar) / max(dt, 1e-6)
+                        if self.o.forward_motion_start:
+                            v = v * np.array([1.0, 1.0, 0, 0, 0, 1.0])  # a car does not climb or roll in 0.1 s
                         change = float(np.linalg.norm(v[:3] - self.velocity[:3]))
                         self.velocity = v
                         if change < 0.05:
@@ -948,7 +969,7 @@ class Localizer:
                             time_offset_ns=scan.fields.get("time_offset_ns"), velocity=self.velocity)
         if len(prep.points_xyz) < self.o.min_points // 4:
             return
-        res = self._align(prep.points_xyz, fr.T_map_lidar)
+        res = self._align(prep.points_xyz, fr.T_map_lidar, search=True)
         if self._gates(res, None, fr.stamp_ns, check_jump=False):
             return
         new = self._result(fr.index, fr.stamp_ns, res.T_target_source, fr.state, fr.source,
@@ -1061,7 +1082,8 @@ class Localizer:
         best, why2 = self._pick(hyps, stamp, global_=False)
         source = "local"
         self.failures += 1
-        if best is None and self.failures >= self.o.global_after and since >= self.o.global_after_s:
+        if best is None and ((self.failures >= self.o.global_after and since >= self.o.global_after_s)
+                             or since > self.o.max_bridge_s):
             hyps = self.search(prep)
             best, why2 = self._pick(hyps, stamp, global_=True)
             source = "global"

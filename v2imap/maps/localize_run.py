@@ -37,7 +37,7 @@ from .localize import (
     localize_scans,
 )
 
-__all__ = ["LocalizeRunConfig", "LocalizeRun", "run_localize", "count_frames", "iter_scans",
+__all__ = ["LocalizeRunConfig", "LocalizeRun", "run_localize", "check_input", "count_frames", "iter_scans",
            "read_prior", "OUTPUT_FILES"]
 
 log = logging.getLogger("v2imap")
@@ -129,6 +129,33 @@ def _folder_items(path: Path, topic: str | None) -> list[tuple[int, Path]]:
     if not items:
         raise InputError(f"{path}: no point clouds (.pcd .ply .bin .las) found")
     return sorted(items, key=lambda x: x[0])
+
+
+def check_input(config: LocalizeRunConfig) -> None:
+    """Raise the input's one-line error (no map / bag / topic / clouds) before any output exists."""
+    m = Path(config.mapdir)
+    if not (m.is_file() or (m / "map.yaml").is_file()):
+        from ..io.map_files import read_map
+
+        read_map(m)   # raises read_map's own message for a missing / unfinished map
+    p = Path(config.input)
+    if not p.exists():
+        raise InputError(f"{config.input}: no such bag or scan folder")
+    if _is_bag(p):
+        _scan_topic(p, config.topic)
+        if config.prior_topic:
+            from ..io.bags import open_bag
+
+            with open_bag(p) as bag:
+                bag.check_topics([config.prior_topic])
+                kind = bag.topics[config.prior_topic].msgtype
+            if kind not in _POSE_TYPES:
+                raise BagError(f"{config.input}: prior topic {config.prior_topic} is {kind}; use one of "
+                               + ", ".join(t.rsplit("/", 1)[-1] for t in _POSE_TYPES))
+    else:
+        if config.prior_topic:
+            raise InputError(f"--prior-topic needs a bag INPUT; {config.input} is not a bag")
+        _folder_items(p, config.topic)
 
 
 def count_frames(config: LocalizeRunConfig) -> int | None:

@@ -133,6 +133,46 @@ def _grid_dirs(key: tuple) -> np.ndarray:
     return _interp_dirs(cam, np.stack([u.ravel(), v.ravel()], axis=1))
 
 
+@lru_cache(maxsize=4)
+def _grid_dirs32(key: tuple) -> np.ndarray:
+    """Every pixel centre's unit ray, float32 (what Embree takes), (H*W,3)."""
+    return _grid_dirs(key).astype(np.float32)
+
+
+@lru_cache(maxsize=4)
+def _padded_plane_grid(key: tuple) -> np.ndarray:
+    """Undistorted normalised coordinates (x, y, 1) of the pixel centres u = -1..W, v = -1..H,
+    float32 (H+2, W+2, 3): sub-pixel rays are bilinear in between. For the pinhole part the
+    (x, y, 1) vector is affine in (u, v), so the interpolation is exact; what distortion adds
+    over one pixel is far below 1e-4 px."""
+    K, dist, width, height, model = key
+    cam = CameraModel(np.array(K).reshape(3, 3), np.array(dist), width, height, model)
+    u, v = np.meshgrid(np.arange(-1, width + 1, dtype=np.float64), np.arange(-1, height + 1, dtype=np.float64))
+    d = _interp_dirs(cam, np.stack([u.ravel(), v.ravel()], axis=1))
+    return (d / d[:, 2:3]).astype(np.float32).reshape(height + 2, width + 2, 3)
+
+
+def _subpixel_dirs(camera: CameraModel, vv: np.ndarray, uu: np.ndarray, s: int) -> np.ndarray:
+    """Unit camera-frame rays (len(vv)*s*s, 3) float32 through the s x s sub-sample positions
+    (k + 0.5) / s - 0.5 of pixels (vv, uu), pixel by pixel, row-major within each pixel.
+    Every sub-sample has the same offset in every pixel, so its bilinear weights are constants
+    and the rays are four shifted gathers of the cached pixel grid."""
+    G = _padded_plane_grid(_key(camera))
+    off = (np.arange(s) + 0.5) / s - 0.5
+    out = np.empty((len(vv), s, s, 3), dtype=np.float32)
+    for jy, oy in enumerate(off):
+        y0 = vv + (0 if oy >= 0 else -1) + 1       # padded row of the upper neighbour
+        b = np.float32(oy if oy >= 0 else 1.0 + oy)
+        for jx, ox in enumerate(off):
+            x0 = uu + (0 if ox >= 0 else -1) + 1
+            a = np.float32(ox if ox >= 0 else 1.0 + ox)
+            out[:, jy, jx] = ((1 - a) * (1 - b) * G[y0, x0] + a * (1 - b) * G[y0, x0 + 1]
+                              + (1 - a) * b * G[y0 + 1, x0] + a * b * G[y0 + 1, x0 + 1])
+    out = out.reshape(-1, 3)
+    out /= np.sqrt(np.einsum("ij,ij->i", out, out))[:, None]
+    return out
+
+
 def pixel_rays(camera: CameraModel, pixels_uv: np.ndarray | None = None) -> np.ndarray:
     """Unit ray directions in the camera frame (z forward) through pixel positions, or through
     every pixel centre (row-major, (H*W,3)) when ``pixels_uv`` is None (cached). Positions
@@ -152,49 +192,73 @@ def pixel_rays(camera: CameraModel, pixels_uv: np.ndarray | None = None) -> np.n
     return out
 
 
-def _shade(caster: RayCaster, origin: np.ndarray, d_world: np.ndarray,
+_SKY = np.array([0.62, 0.74, 0.9], dtype=np.float32)
+_HAZE = np.array([0.1, 0.08, 0.05], dtype=np.float32)
+
+
+def _shade(caster: RayCaster, origin: np.ndarray, d_cam: np.ndarray, R: np.ndarray,
            opts: RenderOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    hits = caster.cast(origin, d_world, max_range=opts.max_range)
-    albedo, _ = caster.shade_inputs(hits, reflectivity=False)
+    """Colour (N,3) float32 in [0,1], mesh index (N,) and depth (N,) float32 of camera-frame
+    unit rays ``d_cam`` (float32) from ``origin`` turned into the world by ``R``."""
+    n = len(d_cam)
+    rays = np.empty((n, 6), dtype=np.float32)
+    rays[:, :3] = origin
+    # einsum, not ``@``: numpy's (N,3)@(3,3) goes through BLAS and is ~10x slower here
+    np.einsum("ij,kj->ik", d_cam, R.astype(np.float32), out=rays[:, 3:])
+    t, idx, normal = caster.cast_raw(rays)
+    far = t > opts.max_range
+    if far.any():
+        t[far] = np.inf
+        idx[far] = -1
+    miss = np.flatnonzero(idx < 0)
+    # whole-array arithmetic (misses are overwritten with sky below): gathering the hits
+    # first costs more than the few sky rays it saves
+    d = rays[:, 3:]
+    ts = t.copy()
+    ts[miss] = 0.0
+    pts = d.astype(np.float64)
+    pts *= ts[:, None]
+    pts += origin  # textures in float64 (a texture edge is a comparison of coordinates)
     sun = np.asarray(opts.sun_dir, dtype=np.float64)
-    sun /= np.linalg.norm(sun)
-    n = hits.normal
+    sun = (sun / np.linalg.norm(sun)).astype(np.float32)
     # the normal turned towards the camera (meshes need no consistent winding):
     # n' = -sign(n . d) n, so n' . sun = -sign(n . d) (n . sun)
-    facing = -np.sign(np.einsum("ij,ij->i", n, d_world))
-    lambert = np.clip(facing * (n @ sun), 0.0, 1.0)
-    light = opts.ambient + opts.diffuse * lambert
-    rgb = albedo * light[:, None]
-    miss = ~hits.hit
-    if np.any(miss):
-        up = np.clip(d_world[miss, 2], -1.0, 1.0)
-        sky = np.array([0.62, 0.74, 0.9]) * (0.8 + 0.2 * up[:, None]) + np.array([0.1, 0.08, 0.05]) * (1 - np.abs(up[:, None]))
-        rgb[miss] = sky
-    return np.clip(rgb, 0.0, 1.0), hits.mesh_index, hits.t
+    facing = -np.sign(np.einsum("ij,ij->i", normal, d))
+    lambert = np.clip(facing * (normal @ sun), 0.0, 1.0)
+    light = np.float32(opts.ambient) + np.float32(opts.diffuse) * lambert
+    rgb = caster.colors_at(idx, pts, dtype=np.float32)
+    with np.errstate(invalid="ignore"):  # the rows of misses hold garbage until the sky fills them
+        rgb *= light[:, None]
+    if len(miss):
+        up = np.clip(rays[miss, 5], -1.0, 1.0)[:, None]
+        rgb[miss] = _SKY * (0.8 + 0.2 * up) + _HAZE * (1 - np.abs(up))
+    np.clip(rgb, 0.0, 1.0, out=rgb)
+    return rgb, idx, t
 
 
 def render_image(scene: Scene | RayCaster, camera: CameraModel, T_world_camera: np.ndarray, *,
                  options: RenderOptions | None = None,
                  rng: np.random.Generator | None = None) -> Render:
     """Render what ``camera`` at ``T_world_camera`` (optical frame: x right, y down, z forward)
-    sees of ``scene``. Sensor noise needs ``rng`` (none without it)."""
+    sees of ``scene``. Sensor noise needs ``rng`` (none without it).
+
+    One ray per pixel centre first; then only the pixels at a mesh boundary or a colour step
+    (texture edges: lane paint, windows, checkerboard squares) are cast again with ``aa`` x
+    ``aa`` sub-samples and area-averaged, ~5-9 % of an intersection image."""
     opts = options or RenderOptions()
     caster = scene if isinstance(scene, RayCaster) else scene.caster()
     W, H = int(camera.width), int(camera.height)
     R, t = np.asarray(T_world_camera)[:3, :3], np.asarray(T_world_camera)[:3, 3]
-    d_cam = pixel_rays(camera)
-    # einsum, not ``@``: numpy's (N,3)@(3,3) goes through BLAS and is ~10x slower here
-    rgb, mesh_index, depth = _shade(caster, t, np.einsum("ij,kj->ik", d_cam, R), opts)
+    rgb, mesh_index, depth = _shade(caster, t, _grid_dirs32(_key(camera)), R, opts)
     img = rgb.reshape(H, W, 3)
     ids = mesh_index.reshape(H, W)
     if opts.aa > 1:
         edge = np.zeros((H, W), dtype=bool)
         # colour steps on luminance (one channel: three times less work than per channel)
-        lum = (img @ np.array([0.3, 0.59, 0.11])).astype(np.float32)
+        lum = img @ np.array([0.3, 0.59, 0.11], dtype=np.float32)
+        thr = np.float32(opts.edge_threshold)
         for axis in (0, 1):
-            dc = np.abs(np.diff(lum, axis=axis)) > opts.edge_threshold
-            di = np.diff(ids, axis=axis) != 0
-            e = dc | di
+            e = (np.abs(np.diff(lum, axis=axis)) > thr) | (np.diff(ids, axis=axis) != 0)
             if axis == 0:
                 edge[1:] |= e
                 edge[:-1] |= e
@@ -204,14 +268,10 @@ def render_image(scene: Scene | RayCaster, camera: CameraModel, T_world_camera: 
         vv, uu = np.nonzero(edge)
         if len(vv):
             s = opts.aa
-            off = (np.arange(s) + 0.5) / s - 0.5
-            ou, ov = np.meshgrid(off, off)
-            ou, ov = ou.ravel(), ov.ravel()
-            uv = np.stack([(uu[:, None] + ou[None]).ravel(), (vv[:, None] + ov[None]).ravel()], axis=1)
-            sub, _, _ = _shade(caster, t, np.einsum("ij,kj->ik", pixel_rays(camera, uv), R), opts)
+            sub, _, _ = _shade(caster, t, _subpixel_dirs(camera, vv, uu, s), R, opts)
             img[vv, uu] = sub.reshape(len(vv), s * s, 3).mean(axis=1)
-    out = (img * 255.0).astype(np.float32)
+    out = img * np.float32(255.0)
     if rng is not None and opts.noise_sigma > 0:
         out += rng.standard_normal(out.shape, dtype=np.float32) * np.float32(opts.noise_sigma)
     image = np.clip(np.rint(out), 0, 255).astype(np.uint8)
-    return Render(image, ids, depth.reshape(H, W))
+    return Render(image, ids, depth.astype(np.float64).reshape(H, W))

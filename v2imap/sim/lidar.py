@@ -111,8 +111,13 @@ def simulate_sweep(scene: Scene | RayCaster, T_world_lidar: np.ndarray, model: L
     d_local = np.ascontiguousarray(dirs_local.transpose(1, 0, 2)).reshape(-1, 3)  # (C*R, 3)
     col = np.repeat(np.arange(cols), rings)
     ring = np.tile(np.arange(rings, dtype=np.uint16), cols)
-    d_world = np.einsum("nij,nj->ni", R[col], d_local)
-    origins = t[col]
+    # per column, not per point: no (N,3,3) gather of the column rotations
+    if T_world_lidar_end is None:
+        d_world = np.einsum("ij,kj->ki", R[0], d_local)
+        origins = np.asarray(t[0])
+    else:
+        d_world = np.einsum("cij,crj->cri", R, d_local.reshape(cols, rings, 3)).reshape(-1, 3)
+        origins = np.repeat(t, rings, axis=0)
     hits = caster.cast(origins, d_world, max_range=model.max_range)
 
     r = hits.t

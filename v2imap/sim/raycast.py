@@ -110,6 +110,24 @@ class RayCaster:
             normal = np.where(closer[:, None], nb, normal)
         return t, idx, normal
 
+    def cast_raw(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest hit of contiguous float32 rays (N,6: origin, unit direction), as Embree
+        returns it: ``t`` (N,) float32 (inf: miss), ``mesh_index`` (N,) (-1: miss), ``normal``
+        (N,3) float32. No float64 copies: the camera's hot path."""
+        rays = np.ascontiguousarray(rays, dtype=np.float32).reshape(-1, 6)
+        t, idx, normal = self._cast_layers(rays)
+        idx = np.where(np.isfinite(t), idx, -1)
+        return t, idx, normal
+
+    def colors_at(self, mesh_index: np.ndarray, points: np.ndarray, *,
+                  dtype: type = np.float64) -> np.ndarray:
+        """Colour (N,3) of ``points`` on the meshes ``mesh_index``; rows with index -1 are
+        left uninitialised (the caller fills them)."""
+        out = np.empty((len(points), 3), dtype=dtype)
+        for m, group in _groups(mesh_index):
+            out[group] = self.meshes[m].colors_at(points[group])
+        return out
+
     def shade_inputs(self, hits: Hits, *, colors: bool = True,
                      reflectivity: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Colour (N,3) and reflectivity (N,) of every hit point (zero for misses), from each
@@ -119,19 +137,30 @@ class RayCaster:
         rgb = np.zeros((n, 3))
         refl = np.zeros(n)
         meshes = self.meshes
-        idx = hits.mesh_index
-        if n == 0:
-            return rgb, refl
-        order = np.argsort(idx, kind="stable")
-        sorted_idx = idx[order]
-        bounds = np.flatnonzero(np.diff(sorted_idx)) + 1
-        for group in np.split(order, bounds):
-            m = int(idx[group[0]])
-            if m < 0:
-                continue
-            pts = hits.points[group]
+        hit = np.flatnonzero(hits.mesh_index >= 0)
+        for m, group in _groups(hits.mesh_index[hit]):
+            g = hit[group]
+            pts = hits.points[g]
             if colors:
-                rgb[group] = meshes[m].colors_at(pts)
+                rgb[g] = meshes[m].colors_at(pts)
             if reflectivity:
-                refl[group] = meshes[m].reflectivity_at(pts)
+                refl[g] = meshes[m].reflectivity_at(pts)
         return rgb, refl
+
+
+def _groups(mesh_index: np.ndarray):
+    """(mesh, positions) for every mesh present in ``mesh_index`` (values >= 0), in
+    increasing mesh order with positions ascending (a stable radix sort on small ints: an
+    int64 argsort of a megapixel image's ids costs ten times more)."""
+    if len(mesh_index) == 0:
+        return
+    top = int(mesh_index.max())
+    if top < 0:
+        return
+    # misses (-1) go to bin 0 and are skipped
+    small = (mesh_index + 1).astype(np.uint16 if top < 65534 else np.int32)
+    order = np.argsort(small, kind="stable")
+    counts = np.bincount(small, minlength=top + 2)
+    ends = np.cumsum(counts)
+    for m in np.flatnonzero(counts[1:]):
+        yield int(m), order[ends[m + 1] - counts[m + 1]:ends[m + 1]]

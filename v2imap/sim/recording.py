@@ -31,6 +31,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -128,6 +129,10 @@ def _box_rows(frame: int, stamp: int, boxes, *, camera: bool = False) -> list[st
     return rows
 
 
+# images rendered ahead of the bag writer (memory: ~4 x 40 MB at 1920x1080) and render threads
+_IMAGES_IN_FLIGHT = 4
+_RENDER_THREADS = 2
+
 _BOX_HEADER = "frame,stamp_ns,track_id,label,x,y,z,l,w,h,yaw,occlusion,truncation,visible_fraction"
 
 
@@ -161,7 +166,30 @@ def simulate_intersection(cfg: SimulateConfig, out: Path, *,
     n_points: dict[str, list[int]] = {r: [] for r in RIGS}
     period = int(round(1e9 / cfg.rate_hz))
     bag = bag_path(out, cfg.format)
-    with open_bag_writer(bag, cfg.format) as writer:
+    def render(rig_name: str, scene, cam, T_world_camera, rng) -> tuple[Any, float]:
+        t0 = time.perf_counter()
+        return render_image(scene, cam, T_world_camera, options=render_opts, rng=rng), time.perf_counter() - t0
+
+    # Images render on two worker threads while the main thread simulates the next frames'
+    # LiDAR and ground truth and writes the bag (numpy releases the GIL for most of the
+    # work, Embree casts on every core). What is written, and in which order, does not depend
+    # on timing: after each frame the oldest images beyond _IMAGES_IN_FLIGHT go into the bag.
+    pending: list[tuple[int, str, int, Any, SensorTruth, Any]] = []
+
+    def write_pending(writer, keep: int) -> None:
+        while len(pending) > keep:
+            i, rig_name, st, cam, truth_c, fut = pending.pop(0)
+            render, seconds = fut.result()
+            timings["camera_s"] += seconds
+            t1 = time.perf_counter()
+            writer.write_image(TOPICS[(rig_name, "image")], render.image, st, cam.frame_id, "rgb8")
+            writer.write_camera_info(TOPICS[(rig_name, "camera_info")], cam, st)
+            timings["bag_s"] += time.perf_counter() - t1
+            camera_truth[rig_name].append((i, truth_c))
+            if rig_name not in first_images:
+                first_images[rig_name] = (render.image, truth_c)
+
+    with open_bag_writer(bag, cfg.format) as writer, ThreadPoolExecutor(max_workers=_RENDER_THREADS) as pool:
         for i, st in enumerate(int(s) for s in scn.stamps_ns):
             counts = {}
             has_image = {}
@@ -186,24 +214,17 @@ def simulate_intersection(cfg: SimulateConfig, out: Path, *,
                 n_points[rig_name].append(len(sweep.scan))
                 has_image[rig_name] = cfg.camera_every > 0 and i % cfg.camera_every == 0
                 if has_image[rig_name]:
-                    t0 = time.perf_counter()
                     cam = cams[rig_name]
-                    render = render_image(scene, cam, scn.T_world_camera(rig_name, st),
-                                          options=render_opts, rng=frame_rng(cfg.seed, i, 10 + k))
-                    t1 = time.perf_counter()
-                    truth_c = truth
-                    writer.write_image(TOPICS[(rig_name, "image")], render.image, st, cam.frame_id, "rgb8")
-                    writer.write_camera_info(TOPICS[(rig_name, "camera_info")], cam, st)
-                    t2 = time.perf_counter()
-                    timings["camera_s"] += t1 - t0
-                    timings["bag_s"] += t2 - t1
-                    camera_truth[rig_name].append((i, truth_c))
-                    if rig_name not in first_images:
-                        first_images[rig_name] = (render.image, truth_c)
+                    # the scene's caster is built (the LiDAR used it): the worker only reads it
+                    fut = pool.submit(render, rig_name, scene, cam, scn.T_world_camera(rig_name, st),
+                                      frame_rng(cfg.seed, i, 10 + k))
+                    pending.append((i, rig_name, st, cam, truth, fut))
+            write_pending(writer, _IMAGES_IN_FLIGHT)
             frame_rows.append(f"{i},{st},{counts['roadside']},{counts['vehicle']},"
                               f"{int(has_image['roadside'])},{int(has_image['vehicle'])}")
             if on_frame is not None:
                 on_frame(i)
+        write_pending(writer, 0)
     bag_counts = dict(writer.counts)
 
     # ---- ground truth files
