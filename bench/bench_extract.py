@@ -10,7 +10,7 @@ Each timed phase reads the same bag file, warm in the page cache; files written 
 (untimed) before the next phase. The ratio is the median over repeats of extract/baseline of
 each interleaved pair (the machine may be shared; a pair sees the same load).
 
-Usage: python bench/bench_extract.py [--scans 40] [--points 120000] [--format ros2] [--repeats 5]
+Usage: python bench/bench_extract.py [--scans 40] [--points 120000] [--format ros2] [--repeats 7]
 """
 
 from __future__ import annotations
@@ -47,6 +47,13 @@ def make_bag(path: Path, fmt: str, scans: int, points: int) -> None:
                                                  + k * 100_000_000, "lidar", fields))
 
 
+def _settle() -> None:
+    """Flush the files just written (untimed), so that their write-back does not fall into
+    the next timed phase, whichever it is."""
+    if hasattr(os, "sync"):
+        os.sync()
+
+
 def baseline(path: Path) -> float:
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
@@ -61,7 +68,10 @@ def baseline(path: Path) -> float:
 
 
 def ours(path: Path, out: Path) -> float:
-    shutil.rmtree(out, ignore_errors=True)  # removing the last run's files is not extraction
+    # removing the last run's files is not extraction: done, and settled, before the clock
+    # starts (ext4 here mounts with discard; a deletion's journal commit stalls new files)
+    shutil.rmtree(out, ignore_errors=True)
+    _settle()
     t0 = time.perf_counter()
     extract_bag(path, out, ExtractConfig(), force=True)
     return time.perf_counter() - t0
@@ -90,6 +100,7 @@ def write_floor(path: Path, out: Path) -> float:
     from rosbags.highlevel import AnyReader
 
     shutil.rmtree(out, ignore_errors=True)
+    _settle()
     out.mkdir(parents=True)
     t0 = time.perf_counter()
     with AnyReader([path]) as reader:
@@ -100,19 +111,12 @@ def write_floor(path: Path, out: Path) -> float:
     return time.perf_counter() - t0
 
 
-def _settle() -> None:
-    """Flush the files just written (untimed), so that their write-back does not fall into
-    the next timed phase, whichever it is."""
-    if hasattr(os, "sync"):
-        os.sync()
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scans", type=int, default=40)
     ap.add_argument("--points", type=int, default=120_000)
     ap.add_argument("--format", default="ros2", choices=["ros1", "ros2", "mcap"])
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=7)
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="v2imap-bench-"))
     try:

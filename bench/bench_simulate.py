@@ -5,7 +5,11 @@ The baseline measured in the same run is the bare Open3D ray cast of the same ra
 the same static scene, so the ratio shows what scene layering, noise, ground truth, images and
 bag writing add on top of the ray casting itself.
 
-Run: .venv/bin/python bench/bench_simulate.py [--frames 100] [--image-size 960x540]
+Images render on two worker threads while the main thread simulates the LiDAR and ground
+truth and writes the bag, so the per-part times below are wall times that overlap (camera_s
+is summed over both render threads) and add up to more than the total.
+
+Run: .venv/bin/python bench/bench_simulate.py [--frames 100] [--image-size 960x540|1920x1080]
 """
 
 from __future__ import annotations
@@ -59,6 +63,7 @@ def main() -> None:
     print(f"simulate total: {total:.1f} s wall, {cpu:.1f} s CPU over all threads "
           f"(goal < 60 s wall on 2 cores for 100 + 100 + 100 frames; the wall time depends on "
           f"what else runs, the CPU time does not)")
+    print("  per part (wall, overlapping; camera_s summed over the render threads):")
     for k, v in summary["timings"].items():
         print(f"  {k:15s} {v:8.2f} s")
     print(f"bare Open3D ray cast of the LiDAR rays: {base:.2f} s -> LiDAR path / bare cast = "

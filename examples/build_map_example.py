@@ -1,4 +1,4 @@
-"""Build a roadside intersection map as a library call, on the built-in simulator: 15 frames
+"""Build a roadside intersection map as a library call, on the built-in simulator: 20 frames
 of the roadside HDL-32E (a static mast with millimetre sway, traffic passing), scored against
 the simulator's exact surfaces. A few seconds on 2 cores; writes into a temporary folder.
 
@@ -18,7 +18,7 @@ from v2imap.maps.builder import BuildMapJob, BuildMapOptions, InputSpec, build_m
 from v2imap.maps.demo_map import map_quality, simulate_rig_scans
 
 HERE = Path(__file__).resolve().parent
-scn, scans, truth = simulate_rig_scans(seed=0, frames=15, rig="roadside")
+scn, scans, truth = simulate_rig_scans(seed=0, frames=20, rig="roadside")
 
 with tempfile.TemporaryDirectory() as tmp:
     bag = Path(tmp) / "roadside"

@@ -151,3 +151,24 @@ def test_layered_and_flat_casting_agree(monkeypatch, small_scenario):
     layered = caster.cast(origin, d)
     assert np.array_equal(flat.mesh_index, layered.mesh_index)
     assert np.allclose(flat.t[flat.hit], layered.t[layered.hit], atol=1e-5)
+
+
+def test_numba_and_numpy_render_kernels_give_the_same_image(small_scenario):
+    from v2imap.sim import _render_kernels as K
+    from v2imap.sim.camera import scale_camera
+
+    scn = small_scenario
+    st = int(scn.stamps_ns[1])
+    scene = scn.scene_at(st)
+    cam = scale_camera(scn.rig("roadside").camera, 320, 180)
+    T = scn.roadside_T_world_camera(st)
+    renders = {be: render_image(scene, cam, T, options=RenderOptions(aa=3, backend=be),
+                                rng=np.random.default_rng(5)) for be in K.BACKENDS}
+    a, b = renders["numba"], renders["numpy"]
+    assert np.array_equal(a.mesh_index, b.mesh_index)
+    assert np.array_equal(a.image, b.image)
+    # the scene is really there: several meshes, sky and ground, anti-aliased edges
+    assert len(np.unique(a.mesh_index)) > 10 and (a.mesh_index < 0).any()
+    vv, uu = K.edge_pixels(a.image.astype(np.float32) / 255, a.mesh_index, 0.06)
+    vn, un = K.edge_pixels(a.image.astype(np.float32) / 255, a.mesh_index, 0.06, backend="numpy")
+    assert len(vv) > 100 and np.array_equal(vv, vn) and np.array_equal(uu, un)

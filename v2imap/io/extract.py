@@ -36,7 +36,8 @@ from .bags import (
 from .index import INDEX_NAME, IndexRow, write_index
 
 __all__ = ["BagInfo", "TopicSummary", "bag_info", "ExtractConfig", "ExtractResult",
-           "extract_bag", "raise_for_fault", "EXTRACTABLE_TYPES", "topic_folder", "resolve_time"]
+           "extract_bag", "raise_for_fault", "EXTRACTABLE_TYPES", "topic_folder", "resolve_time",
+           "pcd_raw_header"]
 
 EXTRACTABLE_TYPES = (POINTCLOUD2, VELODYNE_SCAN, IMAGE, COMPRESSED_IMAGE, CAMERA_INFO)
 
@@ -190,11 +191,11 @@ def _select_topics(bag: Any, wanted: tuple[str, ...]) -> list[str]:
 def extract_bag(bag_path: str | os.PathLike, out: str | os.PathLike, config: ExtractConfig,
                 *, force: bool = False,
                 progress: Callable[[Iterable, int], Iterable] | None = None,
-                writer_threads: int = 0) -> ExtractResult:
+                writer_threads: int | None = None) -> ExtractResult:
     """Extract a bag into the folder ``out`` (see the module docstring).
 
-    ``writer_threads > 0`` writes the binary PCDs of PointCloud2 topics on that many threads
-    while reading on (pays where cores are idle; on a busy 2-core machine inline is faster).
+    ``writer_threads``: threads writing the binary PCDs of PointCloud2 topics while the
+    bag is read on (None: one where the machine has more than one core; 0: inline).
 
     The bag and the topics are checked before ``out`` is touched; an existing non-empty ``out``
     needs ``force``. ``config.yaml`` and ``summary.json`` are written beside ``index.csv``.
@@ -242,6 +243,8 @@ def extract_bag(bag_path: str | os.PathLike, out: str | os.PathLike, config: Ext
             items = progress(items, total)
         raw_pcd = config.pcd_encoding == "binary"
         fast_parse = raw_pcd and bag.fast_pointcloud2()
+        if writer_threads is None:
+            writer_threads = 1 if (os.cpu_count() or 1) > 1 else 0
         writer = (_PcdWriter(keep_invalid=config.keep_invalid, workers=writer_threads)
                   if raw_pcd else None)
         folders: dict[str, str] = {}
@@ -389,13 +392,13 @@ class _PcdWriter:
     message's point bytes as they lie in the read buffer (``atomic_write``: a temporary file,
     then a rename; no fsync).
 
-    ``workers > 0`` overlaps the writes with the next message's read (file writes release the
-    GIL), at most ``2 * workers + 1`` jobs queued (each holds its message's bytes, so memory
-    stays bounded). On the 2-core shared machine this was measured slower than writing inline
-    (thread hand-offs cost more CPU than the overlap saves when no core is idle; see
-    docs/readme/10-io.md), so extract writes inline unless asked. The first failed write is
-    raised (inline: at once; threads: from a later :meth:`submit`, or returned by
-    :meth:`close`, which always waits for every job first)."""
+    ``workers > 0`` overlaps the writes with the next message's read (file writes and the
+    numba count release the GIL), at most ``2 * workers + 1`` jobs queued (each holds its
+    message's bytes, so memory stays bounded). One writer thread measured best on the 2-core
+    machine (extract/read 1.0-1.3 against 1.8 inline; two threads 1.2-1.3: they only contend
+    with the reader). The first failed write is raised (inline: at once; threads: from a
+    later :meth:`submit`, or returned by :meth:`close`, which always waits for every job
+    first)."""
 
     def __init__(self, *, keep_invalid: bool, workers: int = 0) -> None:
         self.keep_invalid = keep_invalid

@@ -12,6 +12,11 @@ drivers use (``intensity``/``reflectivity``/``i``, ``ring``/``channel``/``laser_
 ``intensity`` (float32), ``ring`` (uint16) and ``time_offset_ns`` (int64 ns after the header
 stamp); every other field is kept under its own name.
 
+:func:`pointcloud2_from_bytes` reads a serialised message (CDR or ROS 1) by the standard
+layout without rosbags' deserialiser, viewing the point bytes in place (extract uses it;
+anything it cannot read exactly is left to rosbags). :func:`pointcloud2_pcd_view` and
+:func:`drop_nonfinite_for_pcd` are the two halves of :func:`pointcloud2_points_for_pcd`.
+
 Encoding (:func:`scan_to_pointcloud2`) writes the Velodyne driver's layout: ``x y z intensity``
 float32, ``ring`` uint16 and ``time`` float32 seconds after the stamp (or ``t`` uint32 ns), plus
 any other numeric field of the scan.
@@ -269,7 +274,7 @@ def pointcloud2_pcd_view(msg: Any, where: str = "PointCloud2") -> np.ndarray | N
     return arr
 
 
-_PCD_LAYOUT_OK: dict[np.dtype, bool] = {}
+_PCD_LAYOUT_OK: dict[tuple[np.dtype, int], bool] = {}
 
 
 def _pcd_layout_ok(dt: np.dtype, nfields: int) -> bool:
@@ -313,7 +318,12 @@ def drop_nonfinite_for_pcd(arr: np.ndarray, msg: Any) -> np.ndarray:
         if not np.isfinite(total).all():
             finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
             if not finite.all():
-                arr = arr[finite]
+                if arr.ndim == 1 and arr.strides[0] == dt.itemsize:
+                    # whole points as opaque bytes: a structured copy would leave the gaps
+                    # between fields uninitialised (memory garbage in the PCD's padding)
+                    arr = arr.view(np.dtype((np.void, dt.itemsize)))[finite].view(dt)
+                else:
+                    arr = arr[finite]
     return arr
 
 

@@ -16,6 +16,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..calib.model import CameraModel
+from . import _render_kernels as K
 from .raycast import RayCaster
 from .scene import Scene
 
@@ -26,7 +27,8 @@ __all__ = ["RenderOptions", "Render", "render_image", "pixel_rays", "undistort_p
 class RenderOptions:
     """``aa``: sub-samples per axis on edge pixels (1 disables anti-aliasing);
     ``edge_threshold``: colour step (0–1) that marks an edge pixel; ``noise_sigma``: sensor
-    noise in grey levels; ``sun_dir``: direction *towards* the sun in the world frame."""
+    noise in grey levels; ``sun_dir``: direction *towards* the sun in the world frame; ``backend``: ``numba``
+    (default) or ``numpy`` for the per-pixel loops around the ray cast and the textures."""
 
     aa: int = 4
     edge_threshold: float = 0.06
@@ -35,6 +37,7 @@ class RenderOptions:
     diffuse: float = 0.65
     sun_dir: tuple[float, float, float] = (0.35, -0.45, 0.82)
     max_range: float = 300.0
+    backend: str = "numba"     # per-pixel loops: numba kernels or their numpy twins (same image)
 
 
 @dataclass
@@ -152,27 +155,6 @@ def _padded_plane_grid(key: tuple) -> np.ndarray:
     return (d / d[:, 2:3]).astype(np.float32).reshape(height + 2, width + 2, 3)
 
 
-def _subpixel_dirs(camera: CameraModel, vv: np.ndarray, uu: np.ndarray, s: int) -> np.ndarray:
-    """Unit camera-frame rays (len(vv)*s*s, 3) float32 through the s x s sub-sample positions
-    (k + 0.5) / s - 0.5 of pixels (vv, uu), pixel by pixel, row-major within each pixel.
-    Every sub-sample has the same offset in every pixel, so its bilinear weights are constants
-    and the rays are four shifted gathers of the cached pixel grid."""
-    G = _padded_plane_grid(_key(camera))
-    off = (np.arange(s) + 0.5) / s - 0.5
-    out = np.empty((len(vv), s, s, 3), dtype=np.float32)
-    for jy, oy in enumerate(off):
-        y0 = vv + (0 if oy >= 0 else -1) + 1       # padded row of the upper neighbour
-        b = np.float32(oy if oy >= 0 else 1.0 + oy)
-        for jx, ox in enumerate(off):
-            x0 = uu + (0 if ox >= 0 else -1) + 1
-            a = np.float32(ox if ox >= 0 else 1.0 + ox)
-            out[:, jy, jx] = ((1 - a) * (1 - b) * G[y0, x0] + a * (1 - b) * G[y0, x0 + 1]
-                              + (1 - a) * b * G[y0 + 1, x0] + a * b * G[y0 + 1, x0 + 1])
-    out = out.reshape(-1, 3)
-    out /= np.sqrt(np.einsum("ij,ij->i", out, out))[:, None]
-    return out
-
-
 def pixel_rays(camera: CameraModel, pixels_uv: np.ndarray | None = None) -> np.ndarray:
     """Unit ray directions in the camera frame (z forward) through pixel positions, or through
     every pixel centre (row-major, (H*W,3)) when ``pixels_uv`` is None (cached). Positions
@@ -192,48 +174,19 @@ def pixel_rays(camera: CameraModel, pixels_uv: np.ndarray | None = None) -> np.n
     return out
 
 
-_SKY = np.array([0.62, 0.74, 0.9], dtype=np.float32)
-_HAZE = np.array([0.1, 0.08, 0.05], dtype=np.float32)
-
-
 def _shade(caster: RayCaster, origin: np.ndarray, d_cam: np.ndarray, R: np.ndarray,
            opts: RenderOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Colour (N,3) float32 in [0,1], mesh index (N,) and depth (N,) float32 of camera-frame
     unit rays ``d_cam`` (float32) from ``origin`` turned into the world by ``R``."""
-    n = len(d_cam)
-    rays = np.empty((n, 6), dtype=np.float32)
-    rays[:, :3] = origin
-    # einsum, not ``@``: numpy's (N,3)@(3,3) goes through BLAS and is ~10x slower here
-    np.einsum("ij,kj->ik", d_cam, R.astype(np.float32), out=rays[:, 3:])
+    be = opts.backend
+    rays = K.make_rays(origin, R, d_cam, backend=be)
     t, idx, normal = caster.cast_raw(rays)
-    far = t > opts.max_range
-    if far.any():
-        t[far] = np.inf
-        idx[far] = -1
-    miss = np.flatnonzero(idx < 0)
-    # whole-array arithmetic (misses are overwritten with sky below): gathering the hits
-    # first costs more than the few sky rays it saves
-    d = rays[:, 3:]
-    ts = t.copy()
-    ts[miss] = 0.0
-    pts = d.astype(np.float64)
-    pts *= ts[:, None]
-    pts += origin  # textures in float64 (a texture edge is a comparison of coordinates)
     sun = np.asarray(opts.sun_dir, dtype=np.float64)
-    sun = (sun / np.linalg.norm(sun)).astype(np.float32)
-    # the normal turned towards the camera (meshes need no consistent winding):
-    # n' = -sign(n . d) n, so n' . sun = -sign(n . d) (n . sun)
-    facing = -np.sign(np.einsum("ij,ij->i", normal, d))
-    lambert = np.clip(facing * (normal @ sun), 0.0, 1.0)
-    light = np.float32(opts.ambient) + np.float32(opts.diffuse) * lambert
-    rgb = caster.colors_at(idx, pts, dtype=np.float32)
-    with np.errstate(invalid="ignore"):  # the rows of misses hold garbage until the sky fills them
-        rgb *= light[:, None]
-    if len(miss):
-        up = np.clip(rays[miss, 5], -1.0, 1.0)[:, None]
-        rgb[miss] = _SKY * (0.8 + 0.2 * up) + _HAZE * (1 - np.abs(up))
-    np.clip(rgb, 0.0, 1.0, out=rgb)
-    return rgb, idx, t
+    pts, light = K.surface(rays, t, idx, normal, opts.max_range, sun / np.linalg.norm(sun),
+                           opts.ambient, opts.diffuse, backend=be)
+    # textures in float64 at the hit points (a texture edge is a comparison of coordinates)
+    albedo = caster.colors_at(idx, pts, dtype=np.float32)
+    return K.combine(albedo, light, rays, idx, backend=be), idx, t
 
 
 def render_image(scene: Scene | RayCaster, camera: CameraModel, T_world_camera: np.ndarray, *,
@@ -244,34 +197,26 @@ def render_image(scene: Scene | RayCaster, camera: CameraModel, T_world_camera: 
 
     One ray per pixel centre first; then only the pixels at a mesh boundary or a colour step
     (texture edges: lane paint, windows, checkerboard squares) are cast again with ``aa`` x
-    ``aa`` sub-samples and area-averaged, ~5-9 % of an intersection image."""
+    ``aa`` sub-samples and area-averaged (5-9 % of an intersection image)."""
     opts = options or RenderOptions()
+    if opts.backend not in K.BACKENDS:
+        raise ValueError(f"unknown render backend {opts.backend!r}: use numba or numpy")
     caster = scene if isinstance(scene, RayCaster) else scene.caster()
     W, H = int(camera.width), int(camera.height)
     R, t = np.asarray(T_world_camera)[:3, :3], np.asarray(T_world_camera)[:3, 3]
     rgb, mesh_index, depth = _shade(caster, t, _grid_dirs32(_key(camera)), R, opts)
     img = rgb.reshape(H, W, 3)
     ids = mesh_index.reshape(H, W)
-    if opts.aa > 1:
-        edge = np.zeros((H, W), dtype=bool)
-        # colour steps on luminance (one channel: three times less work than per channel)
-        lum = img @ np.array([0.3, 0.59, 0.11], dtype=np.float32)
-        thr = np.float32(opts.edge_threshold)
-        for axis in (0, 1):
-            e = (np.abs(np.diff(lum, axis=axis)) > thr) | (np.diff(ids, axis=axis) != 0)
-            if axis == 0:
-                edge[1:] |= e
-                edge[:-1] |= e
-            else:
-                edge[:, 1:] |= e
-                edge[:, :-1] |= e
-        vv, uu = np.nonzero(edge)
+    s = max(1, int(opts.aa))
+    vv = uu = np.zeros(0, dtype=np.int64)
+    sub = np.zeros((0, 3), dtype=np.float32)
+    if s > 1:
+        vv, uu = K.edge_pixels(img, ids, opts.edge_threshold, backend=opts.backend)
         if len(vv):
-            s = opts.aa
-            sub, _, _ = _shade(caster, t, _subpixel_dirs(camera, vv, uu, s), R, opts)
-            img[vv, uu] = sub.reshape(len(vv), s * s, 3).mean(axis=1)
-    out = img * np.float32(255.0)
+            d_sub = K.subpixel_dirs(_padded_plane_grid(_key(camera)), vv, uu, s, backend=opts.backend)
+            sub, _, _ = _shade(caster, t, d_sub, R, opts)
+    noise = None
     if rng is not None and opts.noise_sigma > 0:
-        out += rng.standard_normal(out.shape, dtype=np.float32) * np.float32(opts.noise_sigma)
-    image = np.clip(np.rint(out), 0, 255).astype(np.uint8)
+        noise = rng.standard_normal(img.shape, dtype=np.float32)
+    image = K.finish(img, sub, vv, uu, s, noise, opts.noise_sigma, backend=opts.backend)
     return Render(image, ids, depth.astype(np.float64).reshape(H, W))

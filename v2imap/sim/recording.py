@@ -157,7 +157,9 @@ def simulate_intersection(cfg: SimulateConfig, out: Path, *,
     cams = {r: scale_camera(scn.rig(r).camera, cfg.image_width, cfg.image_height) for r in RIGS}
     gt = out / "ground_truth"
     render_opts = RenderOptions(aa=cfg.antialias)
-    timings = {"lidar_s": 0.0, "camera_s": 0.0, "truth_s": 0.0, "bag_s": 0.0}
+    # image_wait_s: how long the main thread waited for renders (0: the LiDAR side is the
+    # bottleneck)
+    timings = {"lidar_s": 0.0, "camera_s": 0.0, "truth_s": 0.0, "bag_s": 0.0, "image_wait_s": 0.0}
     lidar_truth: dict[str, list[SensorTruth]] = {r: [] for r in RIGS}
     camera_truth: dict[str, list[tuple[int, SensorTruth]]] = {r: [] for r in RIGS}
     frame_rows = ["frame,stamp_ns,roadside_points,vehicle_points,roadside_image,vehicle_image"]
@@ -179,7 +181,9 @@ def simulate_intersection(cfg: SimulateConfig, out: Path, *,
     def write_pending(writer, keep: int) -> None:
         while len(pending) > keep:
             i, rig_name, st, cam, truth_c, fut = pending.pop(0)
+            t0 = time.perf_counter()
             render, seconds = fut.result()
+            timings["image_wait_s"] += time.perf_counter() - t0
             timings["camera_s"] += seconds
             t1 = time.perf_counter()
             writer.write_image(TOPICS[(rig_name, "image")], render.image, st, cam.frame_id, "rgb8")
