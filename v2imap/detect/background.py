@@ -54,6 +54,8 @@ __all__ = [
     "deskew_points",
     "align_sparse_boxes",
     "detect_without_map",
+    "TrackOptions",
+    "track_detections",
 ]
 
 KEY_OFFSET = 1 << 20
@@ -99,6 +101,7 @@ class BackgroundOptions:
     heading_step_deg: float = 1.0    # L-shape search step
     complete_partial: bool = True    # grow partly seen boxes to the class prior
     free_space: bool = True          # choose among completions by the ground the scan saw
+    free_space_rays: bool = True     # ... and by the space its rays passed through
     align_sparse: bool = True        # sparse vehicles take the headings of well-seen ones
     subtract_map: bool = True        # False: the map gives the ground only; all non-ground
                                      # points are clustered together (a sensor that sees faces
@@ -520,7 +523,8 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
                 for c in cands:
                     penalty, t, g1, g2, f1, f2 = c
                     centre = f1 * (g1[0] + g1[1]) / 2 + f2 * (g2[0] + g2[1]) / 2
-                    scored.append((free.fraction(centre, t, g1[1] - g1[0], g2[1] - g2[0]) + penalty, c))
+                    scored.append((free.fraction(centre, t, g1[1] - g1[0], g2[1] - g2[0],
+                                                 ground_z=ground_z, height=height) + penalty, c))
                 best = min(scored, key=lambda sc: sc[0])[1]
             else:
                 best = min(cands, key=lambda c: c[0])
@@ -639,17 +643,60 @@ def _flip(lo: float, hi: float, target: float, chosen: tuple[float, float]) -> t
 
 
 class _FreeSpace:
-    """BEV cells where the scan hit the ground: space the sensor saw to be empty."""
+    """Space the scan saw to be empty: BEV cells where it hit the ground and, with the scan's
+    rays (``points_xyz`` from ``sensor_xyz``), points that a ray passed on its way to a
+    farther hit. The second matters for a high roadside mount, whose view of the ground
+    behind a vehicle is in the vehicle's own long shadow: there the rays tell whether the
+    hidden end of a partly seen vehicle lies towards the sensor (behind an occluder: unseen)
+    or away from it (seen through: free)."""
 
-    def __init__(self, ground_xy: np.ndarray, cell: float = 0.25):
+    AZ_STEP = np.radians(0.3)
+    EL_STEP = np.radians(0.7)
+
+    def __init__(self, ground_xy: np.ndarray, cell: float = 0.25, *,
+                 points_xyz: np.ndarray | None = None, sensor_xyz: np.ndarray | None = None):
         self.cell = cell
         idx = np.floor(np.asarray(ground_xy, dtype=np.float64).reshape(-1, 2) / cell).astype(np.int64)
         self.keys = np.unique(idx[:, 0] * (1 << 32) + idx[:, 1])
+        self.ray_keys = np.zeros(0, dtype=np.int64)
+        self.ray_range = np.zeros(0)
+        self.sensor = None
+        if points_xyz is not None and sensor_xyz is not None and len(points_xyz):
+            self.sensor = np.asarray(sensor_xyz, dtype=np.float64)[:3]
+            k, r = self._ray_key(np.asarray(points_xyz, dtype=np.float64))
+            order = np.lexsort((-r, k))            # per key, the farthest hit first
+            k, r = k[order], r[order]
+            first = np.r_[True, k[1:] != k[:-1]]
+            self.ray_keys, self.ray_range = k[first], r[first]
+
+    def _ray_key(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = pts - self.sensor
+        r = np.linalg.norm(d, axis=1)
+        az = np.floor((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / self.AZ_STEP).astype(np.int64)
+        el = np.floor((np.arcsin(np.clip(d[:, 2] / np.maximum(r, 1e-9), -1, 1)) + np.pi / 2)
+                      / self.EL_STEP).astype(np.int64)
+        return az * 4096 + el, r
+
+    def seen_through(self, pts: np.ndarray, clearance: float = 0.5) -> np.ndarray:
+        """True where a ray of the scan in (about) the direction of a point went farther than
+        the point by ``clearance``: the point is empty space."""
+        out = np.zeros(len(pts), dtype=bool)
+        if self.sensor is None or len(self.ray_keys) == 0 or len(pts) == 0:
+            return out
+        k, r = self._ray_key(pts)
+        for da in (-1, 0, 1):
+            for de in (-1, 0, 1):
+                q = k + da * 4096 + de
+                pos = np.minimum(np.searchsorted(self.ray_keys, q), len(self.ray_keys) - 1)
+                hit = self.ray_keys[pos] == q
+                out |= hit & (self.ray_range[pos] > r + clearance)
+        return out
 
     def fraction(self, centre_xy: np.ndarray, yaw: float, length: float, width: float,
-                 margin: float = 0.3) -> float:
-        """Fraction of the box interior (shrunk by ``margin``) on seen ground cells."""
-        if len(self.keys) == 0:
+                 margin: float = 0.3, ground_z: float | None = None, height: float = 0.0) -> float:
+        """Fraction of the box interior (shrunk by ``margin``) on seen ground cells, plus,
+        with rays and the box's ground height, the fraction of its volume seen through."""
+        if len(self.keys) == 0 and self.sensor is None:
             return 0.0
         u = np.arange(-length / 2 + margin, length / 2 - margin + 1e-9, self.cell)
         v = np.arange(-width / 2 + margin, width / 2 - margin + 1e-9, self.cell)
@@ -659,9 +706,16 @@ class _FreeSpace:
         c, s = np.cos(yaw), np.sin(yaw)
         x = centre_xy[0] + c * uu.ravel() - s * vv.ravel()
         y = centre_xy[1] + s * uu.ravel() + c * vv.ravel()
-        k = np.floor(x / self.cell).astype(np.int64) * (1 << 32) + np.floor(y / self.cell).astype(np.int64)
-        pos = np.minimum(np.searchsorted(self.keys, k), len(self.keys) - 1)
-        return float(np.mean(self.keys[pos] == k))
+        score = 0.0
+        if len(self.keys):
+            k = np.floor(x / self.cell).astype(np.int64) * (1 << 32) + np.floor(y / self.cell).astype(np.int64)
+            pos = np.minimum(np.searchsorted(self.keys, k), len(self.keys) - 1)
+            score = float(np.mean(self.keys[pos] == k))
+        if self.sensor is not None and ground_z is not None and height > 0.8:
+            zs = ground_z + np.array([0.35, 0.6]) * height
+            pts = np.concatenate([np.c_[x, y, np.full_like(x, z)] for z in zs])
+            score += float(np.mean(self.seen_through(pts)))
+        return score
 
 
 def _grow(lo: float, hi: float, target: float, sensor: float, proj: np.ndarray | None = None,
@@ -788,8 +842,12 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
             k = key(pm)
             pos = np.minimum(np.searchsorted(tall_keys, k), len(tall_keys) - 1)
             keep &= tall_keys[pos] != k
+    all_pm = pm
     pm, ground, ground_xy = pm[keep], ground[keep], pm[rel <= options.ground_clearance, :2]
-    free = _FreeSpace(ground_xy) if options.free_space else None
+    free = None
+    if options.free_space:
+        free = (_FreeSpace(ground_xy, points_xyz=all_pm, sensor_xyz=T_level_sensor[:3, 3])
+                if options.free_space_rays else _FreeSpace(ground_xy))
     bg = model.is_background(pm, options)
     sensor_xy = T_level_sensor[:2, 3]
     boxes: list[Box3D] = []
@@ -822,3 +880,141 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
         boxes = [replace(b, frame_id="level") for b in boxes]
     dets.boxes = boxes
     return dets
+
+
+# ----------------------------------------------------------------------------- roadside tracking
+
+@dataclass(frozen=True)
+class TrackOptions:
+    """Knobs of :func:`track_detections` (metres, seconds)."""
+
+    gate: float = 3.0              # largest BEV centre distance of a detection to a prediction
+    well_seen_ratio: float = 0.5   # a detection with fewer points than this x the track's best
+    well_seen_points: int = 40     # ... and fewer than this many points is sparse
+    max_turn_deg: float = 20.0     # a detection below well_seen_points turned more than this
+    max_jump: float = 1.0          # ... or this far from the prediction is sparse too
+    max_coast: int = 5             # frames a confirmed track is kept without any detection
+    min_hits: int = 2              # detections before a track may coast
+    coast_score: float = 0.5       # score of a coasted box: x the track's best score
+    sparse_score: float = 0.8      # score floor of a sparse detection: x the track's best
+    velocity_smoothing: float = 0.5
+    max_speed: float = 25.0        # a velocity estimate faster than this is a mismatch
+
+
+def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] | None = None,
+                     options: TrackOptions = TrackOptions()) -> list[Detections]:
+    """Keep vehicles detected through the frames where a static sensor sees them sparsely.
+
+    A roadside sensor is static and sees the same vehicles every 100 ms; a car that drives
+    into the shadow of a truck, or a parked car far out, is well seen in some scans and gets
+    a handful of points in others, where the single-scan box fit guesses heading, extent or
+    growth direction wrongly. Causal tracking (each frame uses only earlier ones): vehicle
+    boxes are matched to constant-velocity predictions by Hungarian on centre distance;
+    a well-seen detection is kept as it is and updates the track (velocity from the centres
+    of well-seen boxes, class, size and heading from the best-seen one); a sparse detection is
+    replaced by the track's box at the predicted position, moved the least so that its points'
+    centroid lies inside; a confirmed track with no detection coasts for ``max_coast`` frames
+    at a reduced score. Pedestrians and cyclists pass through untouched.
+
+    ``T_track_frame[i]`` maps frame ``i``'s boxes into a frame fixed to the ground with z up
+    (the level map frame); ``None``: the boxes' own frame is such a frame already."""
+    from scipy.optimize import linear_sum_assignment
+
+    out: list[Detections] = []
+    tracks: list[dict] = []
+    last_stamp: int | None = None
+    next_id = 0
+    for fi, det in enumerate(frames):
+        T = np.eye(4) if T_track_frame is None else np.asarray(T_track_frame[fi], dtype=np.float64)
+        T_inv = invert_T(T)
+        dt = 0.0 if last_stamp is None else max((det.stamp_ns - last_stamp) * 1e-9, 0.0)
+        last_stamp = det.stamp_ns
+        for tr in tracks:
+            tr["pred"] = tr["centre"] + np.r_[tr["vel"] * dt, 0.0]
+        veh_idx = [i for i, b in enumerate(det.boxes) if b.label in _VEHICLES]
+        boxes = [det.boxes[i].transformed(T, "track") for i in veh_idx]
+        cost = np.full((len(boxes), len(tracks)), 1e6)
+        for i, b in enumerate(boxes):
+            for j, tr in enumerate(tracks):
+                d = float(np.linalg.norm(b.center_xyz[:2] - tr["pred"][:2]))
+                if d <= options.gate:
+                    cost[i, j] = d
+        pairs = []
+        if len(boxes) and len(tracks):
+            rows, cols = linear_sum_assignment(cost)
+            pairs = [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e6]
+        matched_det = {i for i, _ in pairs}
+        matched_tr = {j for _, j in pairs}
+        result: dict[int, Box3D] = {}
+        for i, j in pairs:
+            b, tr = boxes[i], tracks[j]
+            n = int(b.extra.get("num_points", 0))
+            # a box fitted to a few points more than the track has seen is trusted only when it
+            # agrees with the track (heading mod 180 deg, position against the prediction)
+            turn = abs(np.angle(np.exp(2j * (b.yaw - tr["yaw"])))) / 2
+            agrees = (turn < np.radians(options.max_turn_deg)
+                      and np.linalg.norm(b.center_xyz[:2] - tr["pred"][:2]) < options.max_jump)
+            well = n >= options.well_seen_points or (n >= options.well_seen_ratio * tr["best_n"] and agrees)
+            tr["hits"] += 1
+            tr["miss"] = 0
+            if well:
+                if tr["last_well"] is not None and dt > 0:
+                    gap = (det.stamp_ns - tr["last_well"][1]) * 1e-9
+                    v = (b.center_xyz[:2] - tr["last_well"][0]) / max(gap, 1e-3)
+                    if np.linalg.norm(v) <= options.max_speed:
+                        a = options.velocity_smoothing if tr["well_hits"] > 1 else 1.0
+                        tr["vel"] = (1 - a) * tr["vel"] + a * v
+                tr["well_hits"] += 1
+                tr["last_well"] = (b.center_xyz[:2].copy(), det.stamp_ns)
+                tr["centre"] = b.center_xyz.copy()
+                if n > tr["best_n"]:
+                    tr.update(best_n=n, size=b.size_lwh.copy(), yaw=b.yaw, label=b.label,
+                              score=b.score)
+                result[veh_idx[i]] = det.boxes[veh_idx[i]]
+                continue
+            # sparse: the track's box at the prediction, shifted to hold the points seen now
+            centre = tr["pred"].copy()
+            centre[2] = b.center_xyz[2] - b.size_lwh[2] / 2 + tr["size"][2] / 2
+            pivot = np.asarray(b.extra.get("centroid_xy", b.center_xyz[:2]), dtype=float)
+            centre[:2] += _shift_inside(centre[:2], tr["yaw"], tr["size"], pivot, margin=0.3)
+            tr["centre"] = centre
+            tracked = replace(b, center_xyz=centre, size_lwh=tr["size"].copy(), yaw=tr["yaw"],
+                              label=tr["label"], score=max(b.score, options.sparse_score * tr["score"]),
+                              extra={**b.extra, "tracked": "sparse", "track": tr["id"]})
+            result[veh_idx[i]] = tracked.transformed(T_inv, det.frame_id)
+        new_boxes = [result.get(i, b) for i, b in enumerate(det.boxes)]
+        for j, tr in enumerate(tracks):
+            if j in matched_tr:
+                continue
+            tr["miss"] += 1
+            tr["centre"] = tr["pred"]
+            if tr["hits"] >= options.min_hits and tr["miss"] <= options.max_coast:
+                coast = Box3D(tr["centre"].copy(), tr["size"].copy(), tr["yaw"], tr["label"],
+                              options.coast_score * tr["score"], "track",
+                              extra={"num_points": 0, "tracked": "coast", "track": tr["id"]})
+                new_boxes.append(coast.transformed(T_inv, det.frame_id))
+        tracks = [tr for tr in tracks if tr["miss"] <= options.max_coast]
+        for i, b in enumerate(boxes):
+            if i in matched_det:
+                continue
+            n = int(b.extra.get("num_points", 0))
+            tracks.append({"id": next_id, "centre": b.center_xyz.copy(), "pred": b.center_xyz.copy(),
+                           "vel": np.zeros(2), "size": b.size_lwh.copy(), "yaw": b.yaw,
+                           "label": b.label, "score": b.score, "best_n": n, "hits": 1,
+                           "well_hits": 1, "miss": 0, "last_well": (b.center_xyz[:2].copy(), det.stamp_ns)})
+            next_id += 1
+        out.append(Detections(det.stamp_ns, det.frame_id, new_boxes))
+    return out
+
+
+def _shift_inside(centre_xy: np.ndarray, yaw: float, size_lwh: np.ndarray, point_xy: np.ndarray,
+                  margin: float = 0.3) -> np.ndarray:
+    """Smallest BEV shift of a box (centre, yaw, size) that puts ``point_xy`` inside it,
+    ``margin`` from its edges."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    d = point_xy - centre_xy
+    u, v = d[0] * c + d[1] * s, -d[0] * s + d[1] * c
+    hu, hv = max(size_lwh[0] / 2 - margin, 0.0), max(size_lwh[1] / 2 - margin, 0.0)
+    du = u - np.clip(u, -hu, hu)
+    dv = v - np.clip(v, -hv, hv)
+    return np.array([du * c - dv * s, du * s + dv * c])

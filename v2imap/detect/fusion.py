@@ -83,8 +83,10 @@ class FusionOptions:
     latency_compensation: bool = True
     track_max_distance: float = 3.0       # metres between frames for the velocity tracker
     max_speed: float = 25.0               # m/s; faster track steps are association errors
-    roadside_coverage_m: float = 50.0     # vehicle-only boxes this close to the roadside sensor
-    unconfirmed_vehicle_scale: float = 0.5  # (which did not report them) get score x this
+    roadside_coverage_m: float = 70.0     # vehicle-only boxes this close to the roadside sensor
+    unconfirmed_vehicle_scale: float = 0.3  # (which did not report them) get score x this
+    drop_ego: bool = True                 # a received box holding the vehicle's own sensor is
+    ego_margin_m: float = 0.5             # the vehicle itself (the roadside sees it too)
 
     def __post_init__(self) -> None:
         if self.match not in ("iou", "distance"):
@@ -255,6 +257,15 @@ def bytes_sent(n_boxes: int, *, with_velocity: bool) -> int:
 
 # ----------------------------------------------------------------------------- sequences
 
+def _holds_origin(box: Box3D, margin: float) -> bool:
+    """True when the BEV footprint of ``box`` (grown by ``margin``) holds the origin of its
+    frame: in the vehicle frame, the vehicle's own sensor, so the box is the vehicle."""
+    c, s = np.cos(box.yaw), np.sin(box.yaw)
+    x, y = -box.center_xyz[0], -box.center_xyz[1]
+    u, v = x * c + y * s, -x * s + y * c
+    return bool(abs(u) <= box.size_lwh[0] / 2 + margin and abs(v) <= box.size_lwh[1] / 2 + margin)
+
+
 def _pose_source(pose: Trajectory | np.ndarray) -> Trajectory:
     if isinstance(pose, Trajectory):
         if len(pose) == 0:
@@ -311,6 +322,8 @@ def fuse_sequences(vehicle_frames: list[Detections], roadside_frames: list[Detec
         received = roadside_to_vehicle(rs_map[k].boxes, np.eye(4), T_map_vehicle,
                                        velocities_map=velocities[k] if options.latency_compensation else None,
                                        dt_s=dt, frame_id=vdet.frame_id)
+        if options.drop_ego:
+            received = [b for b in received if not _holds_origin(b, options.ego_margin_m)]
         T_vehicle_map = invert_T(T_map_vehicle)
         T_map_rs = rs_pose.T_world_sensor[0] if static_rs else rs_pose.pose_at(int(rs_stamps[k]))
         rs_xy = (T_vehicle_map @ T_map_rs)[:3, 3]

@@ -283,10 +283,8 @@ def render_preview(points_local: np.ndarray, intensity: np.ndarray,
 
     pts = np.asarray(points_local)
     fig, axes = plt.subplots(1, 2, figsize=(14, 7), dpi=110)
-    cmap_h = matplotlib.colormaps["viridis"].copy()
-    cmap_i = matplotlib.colormaps["gray"].copy()
-    for cm in (cmap_h, cmap_i):
-        cm.set_bad("black")
+    cmap_h = matplotlib.colormaps["viridis"].with_extremes(bad="black")
+    cmap_i = matplotlib.colormaps["gray"].with_extremes(bad="black")
     if len(pts):
         lo = pts[:, :2].min(axis=0)
         hi = pts[:, :2].max(axis=0)

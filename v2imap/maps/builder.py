@@ -134,6 +134,10 @@ class BuildMapOptions:
     deskew: bool = True
     deskew_refine: bool = True
     deskew_planar: bool = True
+    # frames over which the de-skewing velocity is measured (pose differences between
+    # consecutive frames carry their registration noise straight into every sweep's shape;
+    # over a few frames it averages out)
+    deskew_window: int = 5
     # health gates
     min_nvtl_ratio: float = 0.1
     min_fit_ratio: float = 0.3
@@ -451,6 +455,23 @@ class MapBuilder:
         ahead = (stamp_ns - t_b) * 1e-9
         return T_b @ exp_se3(twist * ahead), twist
 
+    def _sweep_twist(self, seg: _Segment, stamp_ns: int | None = None,
+                     T_now: np.ndarray | None = None) -> np.ndarray | None:
+        """Body twist per second for de-skewing: the mean motion over the last
+        ``deskew_window`` poses (ending at ``T_now`` when given), None when unknown."""
+        w = max(2, self.options.deskew_window)
+        hist = list(seg.last)
+        if T_now is not None:
+            hist = hist + [(int(stamp_ns), T_now)]
+        hist = hist[-w:]
+        if len(hist) < 2:
+            return None
+        (t_a, T_a), (t_b, T_b) = hist[0], hist[-1]
+        dt = (t_b - t_a) * 1e-9
+        if dt <= 0:
+            return None
+        return log_se3(invert_T(T_a) @ T_b) / dt
+
     def _row(self, scan: Scan, input_frame: int, **kw: Any) -> dict[str, Any]:
         row = {"frame": self.frames_seen, "input": self._seg.index, "input_frame": input_frame,
                "stamp_ns": int(scan.stamp_ns), "status": "", "reason": "", "keyframe": False,
@@ -576,7 +597,8 @@ class MapBuilder:
         r2.iterations += its
         return r2
 
-    def _ground_correction(self, pts_sensor: np.ndarray, T: np.ndarray) -> np.ndarray:
+    def _ground_correction(self, pts_sensor: np.ndarray, T: np.ndarray,
+                           occupancy: VoxelOccupancy | None = None) -> np.ndarray:
         """Level the frame on the map's ground. Each ground point of the frame is paired with
         the map voxel at the same place; the vertical offsets between the two, fitted as a
         plane ``dz = a x + b y + c`` (robustly), are the small tilt and lift that put the frame
@@ -585,7 +607,7 @@ class MapBuilder:
         point makes road, curbs and sidewalks cancel out. Returns the corrected T (unchanged
         where the map has too little ground there)."""
         opts = self.options
-        occ = self.occupancy
+        occ = self.occupancy if occupancy is None else occupancy
         r_xy = np.hypot(pts_sensor[:, 0], pts_sensor[:, 1])
         g = ground_mask(pts_sensor) & (r_xy < opts.ground_radius_m)
         if g.sum() < 200 or len(occ) == 0:
@@ -644,7 +666,9 @@ class MapBuilder:
                                     and self._pending["segment"] == seg.index) else None
         pts = scan.points_xyz
         if can_deskew and twist is not None:
-            pts = deskew_points(scan.points_xyz, offsets, _deskew_twist(twist, opts.deskew_planar))
+            tw_d = self._sweep_twist(seg)
+            pts = deskew_points(scan.points_xyz, offsets,
+                                _deskew_twist(twist if tw_d is None else tw_d, opts.deskew_planar))
         t_a = time.perf_counter()
         try:
             if not seg.last:
@@ -664,7 +688,7 @@ class MapBuilder:
                 dt = (scan.stamp_ns - t_b) * 1e-9
                 rounds = (3 if pending is not None else 1) if opts.deskew_refine else 0
                 for _ in range(rounds if dt > 0 else 0):
-                    twist = log_se3(invert_T(T_b) @ res.T_target_source) / dt
+                    twist = self._sweep_twist(seg, scan.stamp_ns, res.T_target_source)
                     if pending is not None and pending["is_reference"]:
                         self._reseed(pending, twist)
                     pts = deskew_points(scan.points_xyz, offsets,
@@ -681,7 +705,20 @@ class MapBuilder:
             return self._skip(row, str(exc))
         T = res.T_target_source
         if opts.ground_correction and seg.mode != "static" and self._usable(res):
-            T_g = self._ground_correction(pts, T)
+            ref_occ = None
+            if pending is not None and pending["is_reference"] and len(self.occupancy) == 0:
+                # the map is still only the held-back reference frame: level the second frame
+                # on its ground (de-skewed with the motion just found), the one surface whose
+                # pose is exact — left unlevelled, the second frame's NDT pitch error becomes
+                # the tilt of the whole map
+                ref_occ = VoxelOccupancy(opts.voxel)
+                rs = pending["scan"]
+                rp = rs.points_xyz
+                if twist is not None and rs.fields.get("time_offset_ns") is not None:
+                    rp = deskew_points(rp, rs.fields["time_offset_ns"],
+                                       _deskew_twist(twist, opts.deskew_planar))
+                ref_occ.integrate(self._to_local(rp, pending["T"]), None, 0)
+            T_g = self._ground_correction(pts, T, ref_occ)
             row["ground_m"], row["ground_deg"] = _pose_delta(T, T_g)
             T = T_g
         row["align_ms"] = (time.perf_counter() - t_a) * 1e3
@@ -804,7 +841,7 @@ class MapBuilder:
         self.consecutive_failures = 0
         if seg.ref_T is None:
             seg.ref_T = T.copy()
-        seg.last = (seg.last + [(int(scan.stamp_ns), T.copy())])[-2:]
+        seg.last = (seg.last + [(int(scan.stamp_ns), T.copy())])[-max(2, self.options.deskew_window):]
         seg.kept += 1
         self.frame += 1
         self.stamps.append(int(scan.stamp_ns))

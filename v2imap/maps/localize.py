@@ -135,6 +135,9 @@ class LocalizeOptions:
     deskew: bool = True                   # undo motion within the sweep (per-point time)
     forward_motion_start: bool = True     # first velocity guess: along the LiDAR x axis only
     attitude_gain: float = 0.4            # <1: blend NDT roll/pitch with the prediction
+    planar_rates: bool = True             # roll/pitch rates of the motion estimate taken as 0
+    reverify: bool = True                 # NVTL-only failure + local search next to the
+                                          # prediction: keep tracking (not a restart)
     # health gates
     min_nvtl: float = 0.2                 # absolute NVTL floor (max is 2.2 at 1 m)
     nvtl_ratio: float = 0.7               # ... and vs the median of the last accepted frames
@@ -170,6 +173,11 @@ class LocalizeOptions:
     keep_ndt: int = 3                     # distinct hypotheses aligned with NDT
     search_points: int = 2000             # NDT points per hypothesis
     ambiguity_ratio: float = 1.05         # winner's NVTL must beat a distinct runner-up by this
+    local_ambiguity_ratio: float = 1.02   # ... and a runner-up 0.3-1 m away (ill-defined optimum)
+    min_rank_score: float = 1.45          # global start: the winner's 2 m non-ground NVTL floor
+                                          # (below it the scan sees too little of the map)
+    probation_frames: int = 2             # after a global start, this many frames must track
+                                          # cleanly; a failure restarts the global search
     region: SearchRegion | None = None
     seed: int = 0
 
@@ -679,6 +687,8 @@ class Localizer:
         self.nvtl_hist: list[float] = []
         self.history: list[tuple[int, np.ndarray]] = []   # consecutive tracked (stamp, pose)
         self._init_pending: tuple[Scan, FrameResult] | None = None
+        self.probation = 0                              # frames left to confirm a global start
+        self._start_frames: list[FrameResult] = []      # the frames since that start
         ndt = _ndt()
         self._ndt = ndt
         self._ndt_opts = _make_ndt_options(ndt, self.o)
@@ -889,6 +899,11 @@ class Localizer:
             reasons = self._gates(h.result, None, stamp_ns, check_jump=False, relative=False)
             if reasons:
                 continue
+            if global_ and not (h.rank_score >= self.o.min_rank_score):
+                # The best place scores low: the scan sees too little of the map here (edge of
+                # the map, occlusion) and a wrong start is likelier than a right one; wait.
+                return None, (f"weak: best score {h.rank_score:.3f} < {self.o.min_rank_score} "
+                              "(too little of the map in view)")
             # A distinct runner-up with a nearly equal score means we cannot tell them apart.
             for other in hyps[i + 1:]:
                 if not (np.isfinite(other.rank_score) and np.isfinite(h.rank_score)):
@@ -897,6 +912,12 @@ class Localizer:
                 ang = rotation_angle_deg(invert_T(h.T_map_lidar) @ other.T_map_lidar)
                 if (dist > 1.0 or ang > 5.0) and h.rank_score < self.o.ambiguity_ratio * other.rank_score:
                     return None, (f"ambiguous: two poses {dist:.1f} m / {ang:.0f}° apart score "
+                                  f"{h.rank_score:.3f} and {other.rank_score:.3f}")
+                # Two optima a few decimetres apart with the same score: the alignment cannot
+                # say which is right (either may be ~0.5 m off); a global start waits.
+                if (global_ and dist > 0.3 and h.rank_score < self.o.local_ambiguity_ratio
+                        * other.rank_score):
+                    return None, (f"ambiguous: two optima {dist:.1f} m / {ang:.1f}° apart score "
                                   f"{h.rank_score:.3f} and {other.rank_score:.3f}")
             return h, ""
         if not hyps:
@@ -927,6 +948,14 @@ class Localizer:
                 self._init_pending = (scan, fr)
         else:
             fr = self._track(idx, stamp, prep)
+            if fr is None:
+                # The global start failed its probation: search again on this frame.
+                fr = self._initialize(idx, stamp, prep)
+                if fr.state == "init" and offsets is not None and self.o.deskew:
+                    self._init_pending = (scan, fr)
+                fr.time_ms = (time.perf_counter() - t0) * 1e3
+                fr.n_points = len(prep.points_xyz)
+                return fr
             can_deskew = self.o.deskew and offsets is not None
             if (can_deskew and velocity is None and self.velocity is not None
                     and fr.state in ("tracking", "recovered")):
@@ -1012,6 +1041,11 @@ class Localizer:
             dt = (stamp - s0) * 1e-9
             if dt > 1e-6:
                 self.velocity = log_se3(invert_T(T0) @ T) / dt
+                if self.o.planar_rates:
+                    # A car's roll and pitch rates are ~0 over the window; the window's
+                    # roll/pitch "rates" are NDT noise, which the prediction (and the deskew)
+                    # would otherwise carry into the next frame.
+                    self.velocity[3:5] = 0.0
         self.T_last, self.stamp_last = T, stamp
         self.T_fix, self.stamp_fix = T, stamp
         self.cov = np.asarray(res.covariance, float) if res is not None else self.cov
@@ -1049,9 +1083,30 @@ class Localizer:
         self.velocity = None
         fr = self._result(idx, stamp, best.T_map_lidar, "init", source, "", best.result, None)
         fr.hypotheses = len(hyps)
+        self.probation = self.o.probation_frames if source == "global" else 0
+        self._start_frames = [fr]
         return fr
 
-    def _track(self, idx: int, stamp: int, prep: PreparedScan) -> FrameResult:
+    def _reject_start(self, why: str) -> None:
+        """A global start whose next frames do not track cleanly was wrong (or too weak to
+        build on): its frames lose their pose and the localizer starts over."""
+        for f in self._start_frames:
+            f.state, f.source = "uninitialized", "global"
+            f.T_map_lidar = np.full((4, 4), np.nan)
+            f.reason = (f.reason + "; " if f.reason else "") + f"start rejected: {why}"
+        self._start_frames = []
+        self.initialized = False
+        self.probation = 0
+        self.T_last = self.T_fix = None
+        self.stamp_last = self.stamp_fix = None
+        self.velocity = None
+        self.cov = np.full((6, 6), np.nan)
+        self.failures = 0
+        self.nvtl_hist = []
+        self.history = []
+        self._init_pending = None
+
+    def _track(self, idx: int, stamp: int, prep: PreparedScan) -> FrameResult | None:
         T_pred = self.predict(stamp)
         since = (stamp - self.stamp_fix) * 1e-9 if self.stamp_fix is not None else np.inf
         was_lost = self.failures > 0 or since > self.o.max_bridge_s
@@ -1061,7 +1116,15 @@ class Localizer:
         res = self._align(prep.points_xyz, T_pred, search=not settled)
         reasons = self._gates(res, T_pred, stamp, check_jump=True) if since <= self.o.max_bridge_s \
             else ["gap too long: " + f"{since:.1f} s"]
+        if reasons and self.probation > 0:
+            # Consistency over the first frames: a right start tracks; a wrong one that
+            # scored well on one sweep usually does not.
+            self._reject_start("; ".join(reasons))
+            return None
         if not reasons:
+            on_probation = self.probation > 0
+            if on_probation:
+                self.probation -= 1
             T = res.T_target_source
             if settled and self.o.attitude_gain < 1.0:
                 # Roll and pitch of a car change slowly, and NDT's are its noisiest axes on a
@@ -1071,8 +1134,11 @@ class Localizer:
                 d[3:5] *= self.o.attitude_gain
                 T = T_pred @ exp_se3(d)
             self._accept(T, stamp, res, update_velocity=not was_lost)
-            return self._result(idx, stamp, T,
-                                "recovered" if was_lost else "tracking", "ndt", "", res, T_pred)
+            fr = self._result(idx, stamp, T, "recovered" if was_lost else "tracking", "ndt", "",
+                              res, T_pred)
+            if on_probation:
+                self._start_frames.append(fr)
+            return fr
         why = "; ".join(reasons)
         # Recovery 1: local search around the prediction; wider after longer gaps.
         grow = max(0.0, since - 0.1)
@@ -1087,6 +1153,24 @@ class Localizer:
             hyps = self.search(prep)
             best, why2 = self._pick(hyps, stamp, global_=True)
             source = "global"
+        if (best is not None and source == "local" and settled and self.o.reverify
+                and all(r.startswith("nvtl") for r in reasons)
+                and _close(best.T_map_lidar, T_pred, 0.3, 2.0)):
+            # Re-verified: the tracked pose failed only the relative NVTL floor (the scene got
+            # poorer, e.g. leaving the roadside map's dense coverage) and the search over the
+            # neighbourhood lands next to the prediction: the motion is consistent, so keep
+            # tracking (attitude smoothing and the velocity window) from the search's pose
+            # rather than restarting from it.
+            T = best.T_map_lidar
+            if self.o.attitude_gain < 1.0:
+                d = log_se3(invert_T(T_pred) @ T)
+                d[3:5] *= self.o.attitude_gain
+                T = T_pred @ exp_se3(d)
+            self._accept(T, stamp, best.result, update_velocity=True)
+            fr = self._result(idx, stamp, T, "tracking", "local", why + "; re-verified by local search",
+                              best.result, T_pred)
+            fr.hypotheses = len(hyps)
+            return fr
         if best is not None:
             self._accept(best.T_map_lidar, stamp, best.result, update_velocity=False)
             fr = self._result(idx, stamp, best.T_map_lidar, "recovered", source, why, best.result,
