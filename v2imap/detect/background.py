@@ -893,7 +893,7 @@ class TrackOptions:
     well_seen_points: int = 40     # ... and fewer than this many points is sparse
     max_turn_deg: float = 20.0     # a detection below well_seen_points turned more than this
     max_jump: float = 1.0          # ... or this far from the prediction is sparse too
-    max_coast: int = 5             # frames a confirmed track is kept without any detection
+    max_coast: int = 8             # frames a confirmed track is kept without any detection
     min_hits: int = 2              # detections before a track may coast
     coast_score: float = 0.5       # score of a coasted box: x the track's best score
     sparse_score: float = 0.8      # score floor of a sparse detection: x the track's best

@@ -66,7 +66,13 @@ def _gt_trajectory(arts: dict, name: str) -> Trajectory | None:
 def run_detect(ctx: DemoContext) -> StageResult:
     from ..io.atomic import write_json
     from ..io.poses import read_tum
-    from .background import BackgroundModel, BackgroundOptions, deskew_points, detect_background
+    from .background import (
+        BackgroundModel,
+        BackgroundOptions,
+        deskew_points,
+        detect_background,
+        track_detections,
+    )
     from .results import write_detection_folder
 
     start = time.perf_counter()
@@ -93,6 +99,10 @@ def run_detect(ctx: DemoContext) -> StageResult:
     rs_frames = [detect_background(s.points_xyz, rs_traj.pose_at(s.stamp_ns, interpolate=False),
                                    model, options, stamp_ns=s.stamp_ns,
                                    frame_id=s.frame_id or "roadside_lidar") for s in rs_scans]
+    # the roadside sensor is static and sees the same vehicles every scan: keep them through
+    # the scans where they are sparse
+    rs_frames = track_detections(rs_frames, [model.T_level_map @ rs_traj.pose_at(s.stamp_ns, interpolate=False)
+                                             for s in rs_scans])
     t_rs = time.perf_counter() - t_rs
     rs_names = _frame_names(arts, [s.stamp_ns for s in rs_scans])
     write_detection_folder(out / "roadside", rs_frames, names=rs_names,

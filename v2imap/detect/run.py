@@ -46,6 +46,8 @@ class DetectConfig:
     extrinsic: str | None = None          # T_camera_lidar file
     force: bool = False
     options: dict = field(default_factory=dict)   # BackgroundOptions overrides
+    track: bool = True                    # background, static sensor with a map: keep vehicles
+                                          # through sparse scans (track_detections)
 
 
 @dataclass
@@ -175,6 +177,20 @@ def run_detect(config: DetectConfig, *, progress: Callable | None = None) -> Det
             times.append(time.perf_counter() - t)
         if not frames:
             raise InputError(f"{config.input}: no scans to detect in")
+        T_track = getattr(detect_one, "T_level_sensor", None)
+        if config.track and T_track is not None and not extra_meta.get("moving_sensor", True):
+            from .background import track_detections
+
+            t = time.perf_counter()
+            # the tracker works in the level map frame; boxes are in the frame asked for
+            if config.box_frame == "sensor":
+                T_track = T_track[:len(frames)]
+            else:
+                T_track = [np.eye(4) if config.box_frame == "level"
+                           else detect_one.T_level_map] * len(frames)
+            frames = track_detections(frames, T_track)
+            stats["track_ms_total"] = round(1000 * (time.perf_counter() - t), 2)
+            meta["tracked"] = True
         stats["ms_per_frame_mean"] = round(1000 * float(np.mean(times)), 2)
         stats["ms_per_frame_max"] = round(1000 * float(np.max(times)), 2)
         meta["frame_id"] = frames[0].frame_id
@@ -286,11 +302,14 @@ def _make_detector(config: DetectConfig):
 
     def run_bg(scan: Scan) -> Detections:
         T = traj.pose_at(scan.stamp_ns, interpolate=moving)
+        run_bg.T_level_sensor.append(model.T_level_map @ T)   # for the roadside tracker
         pts = scan.points_xyz
         if moving and config.deskew and "time_offset_ns" in scan.fields:
             pts = deskew_points(pts, scan.fields["time_offset_ns"], scan.stamp_ns, traj)
         return detect_background(pts, T, model, options, stamp_ns=scan.stamp_ns,
                                  frame_id=scan.frame_id or "lidar")
+    run_bg.T_level_sensor = []
+    run_bg.T_level_map = model.T_level_map
     return run_bg, meta
 
 
@@ -307,8 +326,8 @@ class FuseConfig:
     min_iou: float = 0.1
     max_distance: float = 3.0
     geometry: str = "roadside"
-    roadside_coverage_m: float = 50.0
-    unconfirmed_vehicle_scale: float = 0.5
+    roadside_coverage_m: float = 70.0
+    unconfirmed_vehicle_scale: float = 0.3
     roadside_only_scale: float = 0.8
     pairing: str = "latest"
     max_stamp_gap_ms: float = 300.0

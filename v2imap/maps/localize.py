@@ -124,8 +124,10 @@ class LocalizeOptions:
     min_points: int = 100                 # fewer points = an empty frame (bridged)
     # NDT
     resolution: float = 1.0               # NDT resolution of the final level [m]
-    coarse_to_fine: tuple[float, ...] = ()        # coarser levels while tracking (the
-                                                  # prediction is well inside the 1 m basin)
+    coarse_to_fine: tuple[float, ...] = (2.0,)    # coarser levels while tracking: the 1 m
+                                                  # level alone settles in shallow local optima
+                                                  # (roll/pitch off by 0.2-0.4°, drifting) where
+                                                  # the map thins out; 2 m first avoids them
     search_coarse_to_fine: tuple[float, ...] = (2.0,)  # ... when aligning hypotheses
     score_resolution: float = 2.0         # NDT scoring of search survivors (coarse)
     max_iterations: int = 30
