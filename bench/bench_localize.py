@@ -1,7 +1,10 @@
 """Benchmark of ``v2imap localize`` against the issue's goals, on held-out simulator seeds.
 
 * Global initialization: random poses on the roads within 50 m of the intersection centre,
-  any heading; correct = within 0.2 m and 1 deg; time per trial.
+  any heading; correct = within 0.2 m and 1 deg; time per trial (single sweeps, static
+  scene: no probation). Then automatic starts at every 5th frame of the drive (traffic in
+  view, 6 frames each, with the probation of the first frames): starts that report a wrong
+  pose as init/tracking.
 * Tracking: APE (translation RMSE, rotation RMSE) over a drive, frames/s of the tracking
   frames, and its ratio to a bare ``ndt_align`` per frame from the true pose measured in the
   same run (the baseline: no deskew, no gates, no prediction).
@@ -78,6 +81,21 @@ def main() -> None:
         r["init_wrong_accepted"] = wrong      # the rest: refused (ambiguous) -> retried next frame
         r["init_s_median"] = round(float(np.median(times)), 3)
         r["init_s_max"] = round(float(np.max(times)), 3)
+        # --- automatic starts within a drive (traffic in view), with the probation of the
+        # first frames: a start is wrong if any frame it reports as init/tracking is off
+        starts, wrong_starts, delays = 0, 0, []
+        for k in range(0, max(1, len(w.scans) - 6), 5):
+            fr = localize_scans(w.scans[k:k + 6], lmap).frames
+            posed = [i for i, f in enumerate(fr) if f.state in ("init", "tracking", "recovered")]
+            if not posed:
+                continue
+            starts += 1
+            delays.append(posed[0])
+            wrong_starts += any(not (lambda e: e[0] < 0.2 and e[1] < 1.0)(
+                err(fr[i].T_map_lidar, w.gt_T_map_lidar[k + i])) for i in posed)
+        r["drive_starts"] = starts
+        r["drive_starts_wrong"] = wrong_starts
+        r["drive_start_frames_to_init_max"] = max(delays) if delays else None
         # --- tracking from the automatic start
         res = localize_scans(w.scans, lmap)
         et, er = zip(*[err(f.T_map_lidar, G) for f, G in zip(res.frames, w.gt_T_map_lidar, strict=True)], strict=True)

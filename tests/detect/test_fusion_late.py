@@ -48,9 +48,12 @@ def test_confidence_policy():
     np.testing.assert_allclose(both.center_xyz[:2], [10.2, 0.1])       # the roadside box
     assert by_src["vehicle"].score == pytest.approx(0.5)                # no roadside position given
     assert by_src["roadside"].score == pytest.approx(0.7 * 0.8)        # roadside only, scaled
-    # the roadside sensor 20 m away saw nothing at (30, 0): the vehicle's box is halved
+    # the roadside sensor 20 m away saw nothing at (30, 0): the vehicle's box is scaled down
     out, _ = fuse_boxes(veh, rs, FusionOptions(), roadside_xy=np.array([40.0, 10.0, 5.0]))
-    assert next(b for b in out if b.extra["source"] == "vehicle").score == pytest.approx(0.25)
+    assert next(b for b in out if b.extra["source"] == "vehicle").score == pytest.approx(0.5 * 0.3)
+    # beyond the roadside's coverage (70 m) it keeps its score
+    out, _ = fuse_boxes(veh, rs, FusionOptions(), roadside_xy=np.array([110.0, 10.0, 5.0]))
+    assert next(b for b in out if b.extra["source"] == "vehicle").score == pytest.approx(0.5)
     out, _ = fuse_boxes(veh, rs, FusionOptions(geometry="max"))
     np.testing.assert_allclose(next(b for b in out if b.extra["source"] == "both").center_xyz[:2],
                                [10.2, 0.1])                             # the higher score: roadside
@@ -85,8 +88,10 @@ def test_latency_compensation_with_tracks():
     vtraj = Trajectory(stamps + 60_000_000, np.repeat(np.eye(4)[None], 6, axis=0))
     vframes = [Detections(int(t), "vehicle", []) for t in vtraj.stamps_ns]
     truth = [v[:2] * (t * 1e-9) for t in vtraj.stamps_ns]
-    comp = fuse_sequences(vframes, rs_frames, vtraj, np.eye(4), FusionOptions())
-    raw = fuse_sequences(vframes, rs_frames, vtraj, np.eye(4), FusionOptions(latency_compensation=False))
+    # (the vehicle frame sits on the moving car here: keep it, drop_ego would remove it)
+    comp = fuse_sequences(vframes, rs_frames, vtraj, np.eye(4), FusionOptions(drop_ego=False))
+    raw = fuse_sequences(vframes, rs_frames, vtraj, np.eye(4),
+                         FusionOptions(latency_compensation=False, drop_ego=False))
     for k in range(1, 6):
         mover = min(comp.frames[k].roadside_in_vehicle, key=lambda b: np.linalg.norm(b.center_xyz[:2] - truth[k]))
         assert np.linalg.norm(mover.center_xyz[:2] - truth[k]) < 1e-6
@@ -139,3 +144,16 @@ def test_chain_on_simulated_ground_truth():
     assert alone["recall"] == 0.0
     assert fused["recall"] == 1.0
     assert res.summary["bytes_per_frame_mean"] > 0
+
+
+def test_the_vehicle_itself_in_the_roadside_boxes_is_dropped():
+    """The roadside sees the arriving vehicle too; the box that holds the vehicle's own sensor
+    (the origin of the vehicle frame) is not an obstacle and is not fused."""
+    vtraj = Trajectory([0, 10**9], np.stack([T_from_xyzrpy(10, 0, 0, 0, 0, 0)] * 2))
+    rs = [Detections(0, "map", [car(9.8, 0.1), car(30, 0)])]     # the ego car, another car
+    res = fuse_sequences([Detections(0, "vehicle", [])], rs, vtraj, np.eye(4))
+    got = res.frames[0].roadside_in_vehicle
+    assert len(got) == 1 and np.linalg.norm(got[0].center_xyz[:2] - [20, 0]) < 1e-6
+    kept = fuse_sequences([Detections(0, "vehicle", [])], rs, vtraj, np.eye(4),
+                          FusionOptions(drop_ego=False))
+    assert len(kept.frames[0].roadside_in_vehicle) == 2

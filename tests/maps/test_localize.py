@@ -208,3 +208,31 @@ def test_real_hdl32_second_scan_localizes_in_map_of_first(shared_data):
                     [0, 0, 0, 1]])
     e, a = _err(f.T_map_lidar, ref)
     assert e < 0.1 and a < 1.0
+
+
+def test_wrong_global_start_is_rejected_during_probation(world):
+    """A start whose next frame does not track (here: the belief is kidnapped 3 m / 20° right
+    after the start) loses its pose and the global search runs again on that frame."""
+    loc = Localizer(world["lmap"])
+    f0 = loc.process(world["scans"][0])
+    assert f0.state == "init" and loc.probation == loc.o.probation_frames
+    loc.perturb(T_from_xyzrpy(3.0, 0.0, 0, 0, 0, math.radians(20)))
+    frames = [f0] + [loc.process(s) for s in world["scans"][1:6]]
+    assert frames[0].state == "uninitialized" and "start rejected" in frames[0].reason
+    assert not frames[0].has_pose
+    restart = next(i for i, f in enumerate(frames) if f.state == "init")
+    assert restart <= 3 and frames[restart].source == "global"
+    assert all(f.state == "uninitialized" for f in frames[:restart])   # no wrong pose kept
+    for i in range(restart, 6):
+        assert _err(frames[i].T_map_lidar, world["gt"][i])[0] < 0.1
+    assert loc.probation == 0                        # the new start passed its probation
+    # a car's roll/pitch rates are not estimated from NDT noise
+    assert loc.velocity is not None and np.all(loc.velocity[3:5] == 0.0)
+
+
+def test_global_start_refuses_a_weak_or_locally_ambiguous_winner(world):
+    scan = world["scans"][20].points_xyz
+    best, why, hyps = Localizer(world["lmap"], LocalizeOptions(min_rank_score=5.0)).find_pose(scan)
+    assert best is None and why.startswith("weak") and hyps
+    best, why, _ = Localizer(world["lmap"]).find_pose(scan)
+    assert best is not None and _err(best.T_map_lidar, world["gt"][20])[0] < 0.2

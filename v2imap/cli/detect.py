@@ -39,13 +39,15 @@ __all__ = ["command"]
               help="Camera fusion: intrinsics (ROS camera_info, OpenCV, KITTI calib, ...).")
 @click.option("--extrinsic", type=click.Path(), default=None,
               help="Camera fusion: T_camera_lidar (any calibration file v2imap reads).")
+@click.option("--no-track", is_flag=True,
+              help="background, static sensor: no tracking of vehicles through sparse scans.")
 @click.option("--max-frames", type=int, default=None, help="Stop after N scans.")
 @output_option(help="Output detection folder (labels/, frames.csv, summary.json).")
 @force_option
 def command(input_path: str, detector: str, map_dir: str | None, poses: str | None,
             model: str | None, model_config: str | None, topic: str | None, calib: str | None,
             box_frame: str, no_deskew: bool, ground_only: bool, camera_2d: str | None,
-            camera: str | None, extrinsic: str | None, max_frames: int | None,
+            camera: str | None, extrinsic: str | None, no_track: bool, max_frames: int | None,
             output: str, force: bool) -> None:
     """Detect cars, vans, trucks, pedestrians and cyclists in every scan of INPUT (a bag, an
     extract folder, or scan files) and write KITTI label files per frame."""
@@ -56,7 +58,7 @@ def command(input_path: str, detector: str, map_dir: str | None, poses: str | No
                           poses=poses, model=model, model_config=model_config, topic=topic,
                           calib=calib, box_frame=box_frame, deskew=not no_deskew,
                           max_frames=max_frames, force=force, camera_2d=camera_2d,
-                          camera=camera, extrinsic=extrinsic,
+                          camera=camera, extrinsic=extrinsic, track=not no_track,
                           options={"subtract_map": False} if ground_only else {})
     outcome = run_detect(config, progress=progress)
     s = outcome.summary

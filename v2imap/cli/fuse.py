@@ -25,10 +25,10 @@ __all__ = ["command"]
               default="roadside", show_default=True,
               help="Box of a matched pair: the roadside's, the higher-scored one, the "
                    "score-weighted mean, or the vehicle's.")
-@click.option("--roadside-coverage", type=float, default=50.0, show_default=True, metavar="M",
+@click.option("--roadside-coverage", type=float, default=70.0, show_default=True, metavar="M",
               help="Vehicle-only boxes within M metres of the roadside sensor, which did not "
                    "report them, get --unconfirmed-scale (0 disables).")
-@click.option("--unconfirmed-scale", type=float, default=0.5, show_default=True)
+@click.option("--unconfirmed-scale", type=float, default=0.3, show_default=True)
 @click.option("--roadside-only-scale", type=float, default=0.8, show_default=True,
               help="Score factor of roadside boxes the vehicle did not see itself.")
 @click.option("--pairing", type=click.Choice(["latest", "nearest"]), default="latest", show_default=True,

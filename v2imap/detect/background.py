@@ -103,6 +103,8 @@ class BackgroundOptions:
     free_space: bool = True          # choose among completions by the ground the scan saw
     free_space_rays: bool = True     # ... and by the space its rays passed through
     align_sparse: bool = True        # sparse vehicles take the headings of well-seen ones
+    refit_sparse_max_deg: float = 0.0   # > 0: ... refitted at that heading when this close (mod 90;
+                                     # measured: +1 hidden car, -2.5 roadside AP at 45, so off)
     subtract_map: bool = True        # False: the map gives the ground only; all non-ground
                                      # points are clustered together (a sensor that sees faces
                                      # the map never saw: the vehicle in a roadside map)
@@ -394,7 +396,8 @@ def bev_clusters(points_xy: np.ndarray, cell: float, reach: int = 1, *,
 # ----------------------------------------------------------------------------- box fitting
 
 def fit_lshape(points_xy: np.ndarray, step_deg: float = 1.0, d0: float = 0.01,
-               max_points: int = 400, area_ratio: float = 1.1) -> tuple[float, np.ndarray, np.ndarray]:
+               max_points: int = 400, area_ratio: float = 1.1,
+               headings: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
     """Search-based rectangle fitting with the closeness criterion (Zhang et al., 2017).
 
     Returns the heading ``theta`` in [0, π/2) and the rectangle's extents along the heading
@@ -402,7 +405,8 @@ def fit_lshape(points_xy: np.ndarray, step_deg: float = 1.0, d0: float = 0.01,
     pts = np.asarray(points_xy, dtype=np.float64)
     if len(pts) > max_points:  # a fixed subsample keeps big clusters cheap and deterministic
         pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(int)]
-    thetas = np.radians(np.arange(0.0, 90.0, step_deg))
+    thetas = (np.radians(np.arange(0.0, 90.0, step_deg)) if headings is None
+              else np.mod(np.asarray(headings, dtype=np.float64).reshape(-1), np.pi / 2))
     c, s = np.cos(thetas), np.sin(thetas)
     c1 = pts[:, 0:1] * c + pts[:, 1:2] * s          # (N, A)
     c2 = -pts[:, 0:1] * s + pts[:, 1:2] * c
@@ -452,8 +456,10 @@ def classify_size(length: float, width: float, height: float) -> str | None:
 
 
 def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
-                      options: BackgroundOptions, free: _FreeSpace | None = None) -> Box3D | None:
-    theta, (min1, max1), (min2, max2) = fit_lshape(pts[:, :2], options.heading_step_deg)
+                      options: BackgroundOptions, free: _FreeSpace | None = None,
+                      headings: np.ndarray | None = None) -> Box3D | None:
+    theta, (min1, max1), (min2, max2) = fit_lshape(pts[:, :2], options.heading_step_deg,
+                                                   headings=headings)
     top = float(pts[:, 2].max())
     height = top - ground_z
     if height > options.max_height - 0.25:
@@ -614,6 +620,8 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
         box = _box_from_cluster(cp, float(np.median(ground[idx])), sensor_xy, options, free)
         if box is not None:
             accepted.append([idx, box])
+    for acc in accepted:   # for the refit of sparse boxes at the scan's road headings
+        acc[1].extra["_cluster"] = (pts[acc[0]], float(np.median(ground[acc[0]])))
     if background is None:
         return [acc[1] for acc in accepted]
     return [replace(b, extra={**b.extra, "background_fraction": float(np.mean(background[idx]))})
@@ -776,6 +784,44 @@ def align_sparse_boxes(boxes: list[Box3D], *, strong_points: int = 80, weak_poin
     return out
 
 
+def _refit_sparse(found: list[tuple[Box3D, bool]], sensor_xy: np.ndarray, options: BackgroundOptions,
+                  free: _FreeSpace | None, strong_points: int = 80,
+                  weak_points: int = 40) -> list[tuple[Box3D, bool]]:
+    """Sparse vehicle boxes refitted with the heading fixed to the nearest road direction.
+
+    The well-seen vehicles of the scan (>= ``strong_points``) give the road directions
+    (mod 90 deg: cross streets count); a cluster of a few dozen points (one ring across a
+    car, the end of a van behind another) fixes neither heading nor extent, and a heading
+    found on it is often tens of degrees off. Each vehicle box with fewer than
+    ``weak_points`` points and a heading within ``refit_sparse_max_deg`` of a road direction
+    is fitted again on its points with that heading alone: extent, completion and free-space
+    choice then follow from the right axes (rotating the finished box would not)."""
+    strong = np.array([b.yaw for b, _ in found
+                       if b.label in _VEHICLES and b.extra.get("num_points", 0) >= strong_points])
+    if len(strong) == 0:
+        return found
+    out = []
+    for b, static in found:
+        cl = b.extra.get("_cluster")
+        if cl is None or b.label not in _VEHICLES or b.extra.get("num_points", 0) >= weak_points:
+            out.append((b, static))
+            continue
+        d = np.angle(np.exp(4j * (strong - b.yaw))) / 4
+        k = int(np.argmin(np.abs(d)))
+        if abs(d[k]) < 1e-6 or abs(d[k]) > np.radians(options.refit_sparse_max_deg):
+            out.append((b, static))
+            continue
+        nb = _box_from_cluster(cl[0], cl[1], sensor_xy, options, free, headings=np.array([b.yaw + d[k]]))
+        if nb is None or nb.label not in _VEHICLES:
+            out.append((b, static))
+            continue
+        nb.extra["refit_deg"] = round(float(np.degrees(d[k])), 2)
+        if "background_fraction" in b.extra:
+            nb.extra["background_fraction"] = b.extra["background_fraction"]
+        out.append((nb, static))
+    return out
+
+
 def deskew_points(points_xyz: np.ndarray, time_offset_ns: np.ndarray, stamp_ns: int,
                   trajectory: Trajectory) -> np.ndarray:
     """Points of a moving sensor's sweep expressed in its frame at ``stamp_ns``: each point is
@@ -862,7 +908,10 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
         # use of the map's occupancy here loses the parked cars whose faces the map lacks);
         # the fraction of map points is kept in ``extra["background_fraction"]``
         found = [(box, False) for box in _cluster_boxes(pm, ground, sensor_xy, options, free, bg)]
+    if options.align_sparse and options.refit_sparse_max_deg > 0:
+        found = _refit_sparse(found, sensor_xy, options, free)
     for box, static in found:
+        box.extra.pop("_cluster", None)
         if static and not _static_vehicle(box):
             continue  # static poles, bushes, kiosks: only clear car/van shapes are trusted
         scale = options.static_score_scale if static else 1.0

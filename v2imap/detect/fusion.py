@@ -22,9 +22,12 @@ Chain per vehicle frame at stamp ``t_v``:
      measured +8 AP over ``"max"``), or the higher-scored box (``"max"``, DAIR's "max"
      trust), the score-weighted mean (``"weighted"``), or the vehicle's (``"vehicle"``,
      DAIR's "main"); the label of the higher-scored box;
-   * vehicle-only box: kept with its own score, times ``unconfirmed_vehicle_scale`` (0.5)
-     when it lies within ``roadside_coverage_m`` (50 m) of the roadside sensor, which looks
-     at that place from above and reported nothing there;
+   * vehicle-only box: kept with its own score, times ``unconfirmed_vehicle_scale`` (0.3)
+     when it lies within ``roadside_coverage_m`` (70 m; the roadside detector reaches 80 m)
+     of the roadside sensor, which looks at that place from above and reported nothing
+     there (measured on seeds 0-4: 0.5 / 50 m left the fused AP 0.4 below the roadside's);
+   * a received box that holds the vehicle's own sensor is the vehicle itself (the roadside
+     sees it too) and is dropped (``drop_ego``);
    * roadside-only box: kept with ``score × roadside_only_scale`` (DAIR-V2X uses 0.4;
      we default to 0.8 because a roadside box survived a map-based detector and a pose
      chain the localizer validated), but dropped when its centre is farther than

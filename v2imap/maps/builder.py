@@ -126,7 +126,7 @@ class BuildMapOptions:
     static_motion_deg: float = 0.3
     # levelling on the map's ground (moving sensor)
     ground_correction: bool = True
-    ground_radius_m: float = 25.0
+    ground_radius_m: float = 40.0
     ground_max_correction_deg: float = 1.0
     ground_max_shift_m: float = 0.2
     ground_min_hits: int = 1
@@ -138,6 +138,12 @@ class BuildMapOptions:
     # consecutive frames carry their registration noise straight into every sweep's shape;
     # over a few frames it averages out)
     deskew_window: int = 5
+    # de-skew / register rounds while the first motion is being found (both sweeps smeared)
+    deskew_bootstrap_rounds: int = 3
+    # where the in-plane motion (x, y, yaw) comes from the registration without the ground:
+    # "bootstrap" (while the map is the first sweep alone, whose ground rings travel with the
+    # sensor and pull the second frame towards "no motion"), "always" or "never"
+    structure_planar: str = "bootstrap"
     # health gates
     min_nvtl_ratio: float = 0.1
     min_fit_ratio: float = 0.3
@@ -324,6 +330,18 @@ def _fit_ground_plane(p: np.ndarray, rounds: int = 5, band: float = 0.06
         coef, *_ = np.linalg.lstsq(A, z[keep], rcond=None)
         keep = np.abs(z - (coef[0] * p[:, 0] + coef[1] * p[:, 1] + coef[2])) < band
     return coef, keep
+
+
+def _combine_planar(T_xy: np.ndarray, T_z: np.ndarray) -> np.ndarray:
+    """x, y and heading of ``T_xy`` with height, roll and pitch of ``T_z``."""
+    from scipy.spatial.transform import Rotation
+
+    ypr_xy = Rotation.from_matrix(T_xy[:3, :3]).as_euler("ZYX")
+    ypr_z = Rotation.from_matrix(T_z[:3, :3]).as_euler("ZYX")
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_euler("ZYX", [ypr_xy[0], ypr_z[1], ypr_z[2]]).as_matrix()
+    out[:3, 3] = [T_xy[0, 3], T_xy[1, 3], T_z[2, 3]]
+    return out
 
 
 def _pose_delta(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
@@ -574,7 +592,7 @@ class MapBuilder:
         return pts[ok]
 
     def _align(self, pts: np.ndarray, T_init: np.ndarray, seg: _Segment, *, coarse: bool,
-               ground_first: bool = True):
+               ground_first: bool = True, planar_from_structure: bool = False):
         """NDT of one frame. Static sensor: one level. Moving sensor: first without the
         ground (a sparse LiDAR's ground rings travel with the sensor and pull the estimate
         towards "no motion"), then all points from there for height, roll and pitch."""
@@ -585,6 +603,7 @@ class MapBuilder:
                              init_T_target_source=T_init, options=self._ndt_options_static)
         T = T_init
         its = 0
+        T_struct = None
         ground = ground_mask(pts) if ground_first else None
         if ground is not None and (~ground).sum() >= 100:
             r1 = ndt_align(self._source(pts[~ground]), self.ndt_map, init_T_target_source=T,
@@ -592,9 +611,12 @@ class MapBuilder:
             its += r1.iterations
             if self._usable(r1):
                 T = r1.T_target_source
+                T_struct = T
         r2 = ndt_align(self._source(pts), self.ndt_map, init_T_target_source=T,
                        options=self._ndt_options_static)
         r2.iterations += its
+        if planar_from_structure and T_struct is not None and self._usable(r2):
+            r2.T_target_source = _combine_planar(T_struct, r2.T_target_source)
         return r2
 
     def _ground_correction(self, pts_sensor: np.ndarray, T: np.ndarray,
@@ -679,14 +701,15 @@ class MapBuilder:
                 res = ndt_align(self._source(pts), self.ndt_map, init_T_target_source=T_pred,
                                 options=self._ndt_options_wide)
             else:
-                res = self._align(pts, T_pred, seg, coarse=True)
+                res = self._align(pts, T_pred, seg, coarse=True,
+                                  planar_from_structure=self._structure_planar(pending))
             if can_deskew and self._usable(res) and seg.last:
                 # the motion the registration found de-skews the sweep better than the
                 # prediction did; while bootstrapping (no velocity yet) iterate, re-deskewing
                 # the held-back first frame as well
                 t_b, T_b = seg.last[-1]
                 dt = (scan.stamp_ns - t_b) * 1e-9
-                rounds = (3 if pending is not None else 1) if opts.deskew_refine else 0
+                rounds = (opts.deskew_bootstrap_rounds if pending is not None else 1) if opts.deskew_refine else 0
                 for _ in range(rounds if dt > 0 else 0):
                     twist = self._sweep_twist(seg, scan.stamp_ns, res.T_target_source)
                     if pending is not None and pending["is_reference"]:
@@ -694,8 +717,10 @@ class MapBuilder:
                     pts = deskew_points(scan.points_xyz, offsets,
                                         _deskew_twist(twist, opts.deskew_planar))
                     its = res.iterations
+                    sp = self._structure_planar(pending)
                     res2 = self._align(pts, res.T_target_source, seg, coarse=False,
-                                       ground_first=pending is not None)
+                                       ground_first=pending is not None or sp,
+                                       planar_from_structure=sp)
                     res2.iterations += its
                     if not self._usable(res2):
                         break
@@ -759,6 +784,11 @@ class MapBuilder:
         self._keep(scan, T, row, keyframe=(not hold) and self._is_keyframe(seg, T), pts_sensor=pts,
                    pending=hold, is_reference=False)
         return row
+
+    def _structure_planar(self, pending: dict[str, Any] | None) -> bool:
+        sp = self.options.structure_planar
+        return sp == "always" or (sp == "bootstrap" and pending is not None
+                                  and bool(pending["is_reference"]))
 
     def _reseed(self, pending: dict[str, Any], twist: np.ndarray) -> None:
         """Rebuild the NDT target from the de-skewed reference frame (the only frame in it)."""

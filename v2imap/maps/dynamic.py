@@ -63,7 +63,7 @@ class DynamicOptions:
 
     enabled: bool = True
     min_hits: int = 2
-    moving_min_hits: int = 2
+    moving_min_hits: int = 4
     static_min_fraction: float = 0.5
     static_min_span: int = 10
     max_miss_ratio: float = 0.5

@@ -38,8 +38,19 @@ tries again.
 Start-up: the first sweep cannot be deskewed (no velocity yet); when the second arrives, the
 velocity and both poses are estimated jointly (deskew with the velocity between the two poses,
 re-align both, repeat; the first guess is planar forward motion) and the first frame's result
-is revised in place. While tracking, NDT's roll and pitch are blended with the prediction
-(``attitude_gain``), their noisiest axes on a sparse roadside map.
+is revised in place. A global start is on probation for ``probation_frames`` frames: if one
+of them fails the gates, the start's frames lose their pose (``uninitialized``, "start
+rejected") and the global search runs again — a wrong start that scored well on one sweep
+rarely keeps tracking.
+
+Attitude: NDT's roll and pitch are its noisiest axes on a sparse roadside map (they, not the
+position, dominate the rotation error). A car's roll/pitch rates are ~0 over the 0.5 s velocity
+window, so the motion estimate keeps only its yaw rate (``planar_rates``; otherwise NDT noise
+turns into a rate that the prediction and the deskew carry forward), and the tracked roll and
+pitch are blended with the prediction (``attitude_gain``, a first-order low-pass). Tracking
+aligns at 2 m, then 1 m: the 1 m level alone settles in shallow optima where the map thins out.
+A frame that fails only the relative NVTL floor (the view got poorer) while the local search
+lands next to the prediction is re-verified and keeps tracking from the search's pose.
 """
 
 from __future__ import annotations
@@ -176,8 +187,9 @@ class LocalizeOptions:
     search_points: int = 2000             # NDT points per hypothesis
     ambiguity_ratio: float = 1.05         # winner's NVTL must beat a distinct runner-up by this
     local_ambiguity_ratio: float = 1.02   # ... and a runner-up 0.3-1 m away (ill-defined optimum)
-    min_rank_score: float = 1.45          # global start: the winner's 2 m non-ground NVTL floor
-                                          # (below it the scan sees too little of the map)
+    min_rank_score: float = 0.0           # global start: floor on the winner's 2 m non-ground
+                                          # NVTL (off: with traffic in view right starts score
+                                          # as low as wrong ones on an empty road)
     probation_frames: int = 2             # after a global start, this many frames must track
                                           # cleanly; a failure restarts the global search
     region: SearchRegion | None = None
@@ -900,6 +912,11 @@ class Localizer:
         for i, h in enumerate(hyps):
             reasons = self._gates(h.result, None, stamp_ns, check_jump=False, relative=False)
             if reasons:
+                if global_:
+                    # Only the best-ranked place may start: one ranked lower is accepted only
+                    # because the better one failed a gate (often a marginal NVTL at the map's
+                    # edge), i.e. against the very score that tells places apart.
+                    break
                 continue
             if global_ and not (h.rank_score >= self.o.min_rank_score):
                 # The best place scores low: the scan sees too little of the map here (edge of
@@ -1118,9 +1135,10 @@ class Localizer:
         res = self._align(prep.points_xyz, T_pred, search=not settled)
         reasons = self._gates(res, T_pred, stamp, check_jump=True) if since <= self.o.max_bridge_s \
             else ["gap too long: " + f"{since:.1f} s"]
-        if reasons and self.probation > 0:
+        if reasons and self.probation > 0 and not all(r.startswith("nvtl") for r in reasons):
             # Consistency over the first frames: a right start tracks; a wrong one that
-            # scored well on one sweep usually does not.
+            # scored well on one sweep usually does not. (An NVTL-only failure is left to the
+            # recovery below: at the map's edge a right start's NVTL hovers at the floor.)
             self._reject_start("; ".join(reasons))
             return None
         if not reasons:
