@@ -98,3 +98,37 @@ def test_voxel_centroids_and_ground_mask():
     assert len(c) < len(pts) and mean_i is not None
     ijk = np.floor(pts / 0.5)
     assert len(c) == len(np.unique(ijk, axis=0))
+
+
+def test_moving_sensor_needs_hits_spread_over_time():
+    """A voxel hit in 4 consecutive frames (a passing car) is dynamic for a moving sensor; one
+    hit 4 times over 10 frames (background kept in view while driving by) is static."""
+    occ = VoxelOccupancy(0.5, backend="numpy")
+    car, wall = np.array([[3.1, 0.1, 0.1]]), np.array([[-7.9, 4.1, 0.1]])
+    for f in range(12):
+        pts = [p for p, hit in ((car, 2 <= f < 6), (wall, f in (0, 3, 6, 9))) if hit]
+        if pts:
+            occ.integrate(np.vstack(pts), None, f)
+    opts = DynamicOptions(min_hits=2, moving_min_hits=4, moving_min_span=8)
+    keep = occ.classify(opts, frames_done=20, static_sensor=False)
+    idx = occ.lookup(np.vstack([car, wall]))
+    assert not keep[idx[0]] and keep[idx[1]]
+    # without the span rule both have the 4 hits a moving sensor needs
+    keep0 = occ.classify(DynamicOptions(min_hits=2, moving_min_hits=4, moving_min_span=0),
+                         frames_done=20, static_sensor=False)
+    assert keep0[idx[0]] and keep0[idx[1]]
+
+
+def test_combine_planar_takes_heading_from_one_pose_and_tilt_from_other():
+    from v2imap.maps.builder import _combine_planar
+
+    A = T_from_xyzrpy(1.0, 2.0, 3.0, 0.01, 0.008, 0.5)
+    B = T_from_xyzrpy(1.2, 1.9, 3.3, 0.02, -0.012, 0.52)
+    C = _combine_planar(A, B)
+    np.testing.assert_allclose(C[:3, 3], [1.0, 2.0, 3.3], atol=1e-12)
+    from scipy.spatial.transform import Rotation
+
+    yc, pc, rc = Rotation.from_matrix(C[:3, :3]).as_euler("ZYX")
+    ya, _, _ = Rotation.from_matrix(A[:3, :3]).as_euler("ZYX")
+    _, pb, rb = Rotation.from_matrix(B[:3, :3]).as_euler("ZYX")
+    np.testing.assert_allclose([yc, pc, rc], [ya, pb, rb], atol=1e-9)

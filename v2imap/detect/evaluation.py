@@ -48,11 +48,13 @@ def resolve_label_dir(path: str | Path) -> Path:
     p = Path(path)
     if not p.is_dir():
         raise InputError(f"{p} does not exist or is not a folder: give a folder of KITTI label files")
-    if any(p.glob("*.txt")) or any(p.glob("*.json")):
-        return p
+    # A detection folder's own summary.json is not a DAIR-V2X label file, so its labels/
+    # subfolder is looked at first.
     for sub in ("labels", "label_2", "labels_vehicle"):
         if (p / sub).is_dir():
             return p / sub
+    if any(p.glob("*.txt")) or any(q.name != "summary.json" for q in p.glob("*.json")):
+        return p
     raise InputError(f"{p} holds no label files (*.txt or DAIR-V2X *.json): give a folder of "
                      "KITTI label files")
 

@@ -64,6 +64,7 @@ class DynamicOptions:
     enabled: bool = True
     min_hits: int = 2
     moving_min_hits: int = 4
+    moving_min_span: int = 8
     static_min_fraction: float = 0.5
     static_min_span: int = 10
     max_miss_ratio: float = 0.5
@@ -367,6 +368,11 @@ class VoxelOccupancy:
         misses = self.misses[:n]
         keep &= misses <= options.max_miss_ratio * hits
         keep &= self.misses_since_hit[:n] < options.max_consecutive_misses
+        if not static_sensor and options.moving_min_span > 0:
+            # a passing car fills a voxel for a few frames only; the background stays in view
+            # (and is hit) for as long as the sensor drives past it
+            span = self.last_hit[:n].astype(np.int64) - self.first_hit[:n].astype(np.int64)
+            keep &= span >= min(options.moving_min_span, max(frames_done // 2, 1))
         if static_sensor and options.static_min_fraction > 0:
             span = np.maximum(frames_done - self.first_hit[:n].astype(np.int64), 1)
             keep &= hits >= options.static_min_fraction * span

@@ -88,7 +88,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..errors import InputError, RegistrationError, UsageError
-from .voxel_gaussians import VoxelLevel
+from .voxel_gaussians import COVARIANCE_MODELS, VoxelLevel
 
 __all__ = ["NdtOptions", "NdtMap", "DEFAULT_GRID_ORIGIN", "RegistrationResult", "ndt_align", "score_pose",
            "gauss_constants", "NEIGHBOR_SEARCHES", "RegisterConfig", "register_clouds"]
@@ -133,6 +133,17 @@ class NdtOptions:
     max_correction_deg: float | None = 60.0  # deg, rotation changed
     degeneracy_ratio: float = 0.05           # translation information ratio below this: degenerate
     num_threads: int | None = None           # numba threads; None = numba's default
+
+    @classmethod
+    def ndt_omp_compatible(cls, **overrides) -> NdtOptions:
+        """koide3/ndt_omp's objective (REFERENCE.md settings): one level at 1 m, DIRECT7,
+        outlier ratio 0.55, no coarse levels; use with a map from
+        :meth:`NdtMap.build_ndt_omp_compatible`. The optimiser stays ours (it converges to the
+        optimum of that objective rather than stopping at ndt_omp's 1 cm step test)."""
+        kw = dict(resolution=1.0, coarse_to_fine=(), neighbor_search="DIRECT7", outlier_ratio=0.55,
+                  min_points_per_voxel=6, eigenvalue_ratio=0.01)
+        kw.update(overrides)
+        return cls(**kw)
 
     def levels(self) -> list[float]:
         r = float(self.resolution)
@@ -234,7 +245,8 @@ class NdtMap:
 
     def __init__(self, resolutions: Sequence[float] | float, *, min_points_per_voxel: int = 6,
                  eigenvalue_ratio: float = 0.01,
-                 grid_origin: Sequence[float] = DEFAULT_GRID_ORIGIN) -> None:
+                 grid_origin: Sequence[float] = DEFAULT_GRID_ORIGIN,
+                 covariance_model: str = "pcl") -> None:
         res = [float(resolutions)] if np.isscalar(resolutions) else [float(r) for r in resolutions]
         if not res or any(not (r > 0 and math.isfinite(r)) for r in res):
             raise UsageError(f"NDT map resolutions must be positive numbers of metres, got {resolutions}")
@@ -243,6 +255,10 @@ class NdtMap:
                              f"got {min_points_per_voxel}")
         if not 0.0 < eigenvalue_ratio <= 1.0:
             raise UsageError(f"eigenvalue_ratio must be in (0, 1], got {eigenvalue_ratio}")
+        if covariance_model not in COVARIANCE_MODELS:
+            raise UsageError(f"covariance_model must be one of {', '.join(COVARIANCE_MODELS)}, "
+                             f"got {covariance_model!r}")
+        self.covariance_model = covariance_model
         self.min_points_per_voxel = int(min_points_per_voxel)
         self.eigenvalue_ratio = float(eigenvalue_ratio)
         self.grid_origin = np.asarray(grid_origin, dtype=np.float64).reshape(3)
@@ -253,20 +269,34 @@ class NdtMap:
         self._levels: dict[tuple[float, int, float], VoxelLevel] = {
             (r, self.min_points_per_voxel, self.eigenvalue_ratio):
                 VoxelLevel(r, min_points_per_voxel=self.min_points_per_voxel,
-                           eigenvalue_ratio=self.eigenvalue_ratio, origin=self.grid_origin)
+                           eigenvalue_ratio=self.eigenvalue_ratio, origin=self.grid_origin,
+                           covariance_model=self.covariance_model)
             for r in self._built}
 
     @classmethod
     def build(cls, points_xyz: np.ndarray, resolutions: Sequence[float] | float, *,
               min_points_per_voxel: int = 6, eigenvalue_ratio: float = 0.01,
-              grid_origin: Sequence[float] = DEFAULT_GRID_ORIGIN) -> NdtMap:
+              grid_origin: Sequence[float] = DEFAULT_GRID_ORIGIN,
+              covariance_model: str = "pcl") -> NdtMap:
         """Voxel Gaussians of ``points_xyz`` (N,3, target frame) at ``resolutions`` (m).
 
-        ``grid_origin`` (m) is where voxel (0, 0, 0) starts; ``(0, 0, 0)`` is PCL's grid."""
+        ``grid_origin`` (m) is where voxel (0, 0, 0) starts; ``(0, 0, 0)`` is PCL's grid.
+        ``covariance_model``: ``"pcl"`` (unbiased, PCL 1.13) or ``"ndt_omp"`` (koide3/ndt_omp's
+        ``(n-1)/n²`` normaliser and dropped negative-eigenvalue voxels)."""
         m = cls(resolutions, min_points_per_voxel=min_points_per_voxel,
-                eigenvalue_ratio=eigenvalue_ratio, grid_origin=grid_origin)
+                eigenvalue_ratio=eigenvalue_ratio, grid_origin=grid_origin,
+                covariance_model=covariance_model)
         m.add_points(points_xyz)
         return m
+
+    @classmethod
+    def build_ndt_omp_compatible(cls, points_xyz: np.ndarray,
+                                 resolutions: Sequence[float] | float = 1.0) -> NdtMap:
+        """The target model of koide3/ndt_omp (and the REFERENCE.md NDT optimum): PCL's grid
+        anchored at 0, 6 points per voxel, eigenvalue ratio 0.01, ndt_omp's covariance; align
+        with :meth:`NdtOptions.ndt_omp_compatible`."""
+        return cls.build(points_xyz, resolutions, grid_origin=(0.0, 0.0, 0.0),
+                         covariance_model="ndt_omp")
 
     def add_points(self, points_xyz: np.ndarray) -> None:
         """Add points (target frame) to every level; only the touched voxels are recomputed."""

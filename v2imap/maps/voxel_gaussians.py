@@ -26,16 +26,28 @@ import numpy as np
 
 from . import _kernels as K
 
-__all__ = ["VoxelLevel", "pack_ijk_limit"]
+__all__ = ["COVARIANCE_MODELS", "VoxelLevel", "pack_ijk_limit"]
 
 pack_ijk_limit = 1 << 20
+
+# "pcl": PCL 1.13 / master, unbiased covariance, round-off-negative eigenvalues clamped (ours).
+# "ndt_omp": koide3/ndt_omp's older PCL copy: the ML covariance times (n-1)/n, i.e.
+# (Σxx^T - n μμ^T)(n-1)/n², and a voxel with λ0 < 0, λ1 < 0 or λ2 <= 0 is dropped.
+COVARIANCE_MODELS = ("pcl", "ndt_omp")
 
 
 class VoxelLevel:
     """Voxel Gaussians at one resolution (edge length in metres)."""
 
     def __init__(self, resolution: float, *, min_points_per_voxel: int = 6,
-                 eigenvalue_ratio: float = 0.01, origin=(0.0, 0.0, 0.0)) -> None:
+                 eigenvalue_ratio: float = 0.01, origin=(0.0, 0.0, 0.0),
+                 covariance_model: str = "pcl") -> None:
+        if covariance_model not in COVARIANCE_MODELS:
+            from ..errors import UsageError
+
+            raise UsageError(f"covariance_model must be one of {', '.join(COVARIANCE_MODELS)}, "
+                             f"got {covariance_model!r}")
+        self.covariance_model = covariance_model
         self.resolution = float(resolution)
         # voxel (i, j, k) spans origin + [i, i+1) r ... ; every level of one map shares it
         self.origin = np.ascontiguousarray(np.asarray(origin, dtype=np.float64).reshape(3))
@@ -117,11 +129,15 @@ class VoxelLevel:
         mu = s / n[:, None]
         S = np.empty((len(ids), 3, 3))
         idx = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+        omp = self.covariance_model == "ndt_omp"
+        norm = n * n / (n - 1.0) if omp else n - 1.0
         for c, (a, b) in enumerate(idx):
-            S[:, a, b] = S[:, b, a] = (q[:, c] - n * mu[:, a] * mu[:, b]) / (n - 1.0)
+            S[:, a, b] = S[:, b, a] = (q[:, c] - n * mu[:, a] * mu[:, b]) / norm
         lam, vec = np.linalg.eigh(S)
         lmax = lam[:, 2]
         good = np.isfinite(lmax) & (lmax > 0)
+        if omp:  # ndt_omp drops (not clamps) voxels with a negative eigenvalue
+            good &= (lam[:, 0] >= 0) & (lam[:, 1] >= 0)
         lam = np.maximum(lam, self.eigenvalue_ratio * lmax[:, None])
         with np.errstate(divide="ignore", invalid="ignore"):
             C = np.einsum("nij,nj,nkj->nik", vec, 1.0 / lam, vec)
@@ -140,7 +156,7 @@ class VoxelLevel:
             min_points_per_voxel=(self.min_points_per_voxel if min_points_per_voxel is None
                                   else min_points_per_voxel),
             eigenvalue_ratio=self.eigenvalue_ratio if eigenvalue_ratio is None else eigenvalue_ratio,
-            origin=self.origin)
+            origin=self.origin, covariance_model=self.covariance_model)
         nv = self.n_voxels
         if nv == 0:
             return out
