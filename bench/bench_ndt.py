@@ -116,6 +116,16 @@ def time_ours(src, m, opts, repeats, init=None):
     return statistics.median(ms), res
 
 
+def reference_stationarity(src, m, T) -> tuple[float, tuple[float, float]]:
+    """|gradient| of the DIRECT7 score at ``T`` and the size of the Newton step from it."""
+    from v2imap.maps.ndt import _Evaluator, _newton_direction
+
+    _, g, H, _ = _Evaluator(src, m.level(1.0), "DIRECT7", 0.55).derivatives(T)
+    step, _ = _newton_direction(g, H)
+    return float(np.linalg.norm(g)), (float(np.linalg.norm(step[:3])),
+                                      math.degrees(float(np.linalg.norm(step[3:]))))
+
+
 def extra_engine(argv: list[str]) -> int:
     """The anchors' ``run_anchors.sh`` EXTRA hook: ``bench_ndt.py --extra TAG [--repeats N]
     [--max-iter N] [--init "16 numbers"]`` prints one harness JSON line per variant, so where
@@ -201,8 +211,13 @@ def main(argv=None) -> int:
         m.prepare(NdtOptions())
         build_ms.append((time.perf_counter() - t0) * 1e3)
     ndt_align(src, m)  # load the kernels (numba cache) before timing
+    # koide3/ndt_omp's objective (the REFERENCE optimum's): PCL grid at 0, ndt_omp covariance
+    m_omp = NdtMap.build_ndt_omp_compatible(tgt, 1.0)
+    omp_opts = NdtOptions.ndt_omp_compatible(num_threads=1)
+    m_omp.prepare(omp_opts)
 
     ours: dict[tuple[str, int], list] = {v: [] for v in variants}
+    omp_runs: list = []
     anchors: dict[tuple[str, int], list] = {}
     for rnd in range(args.rounds):
         for row in run_anchor("small_gicp_gicp,small_gicp_vgicp", f"identity#{rnd}", args.repeats):
@@ -214,6 +229,8 @@ def main(argv=None) -> int:
         for search, th in variants:
             ms, r = time_ours(src, m, NdtOptions(neighbor_search=search, num_threads=th), args.repeats)
             ours[(search, th)].append((ms, r))
+        ms, r = time_ours(src, m_omp, omp_opts, args.repeats)
+        omp_runs.append((ms, r))
         print(f"round {rnd + 1}/{args.rounds} done", file=sys.stderr)
 
     C = consensus([rows[0]["T"] for (meth, th), rows in anchors.items() if th == 1])
@@ -270,6 +287,18 @@ def main(argv=None) -> int:
                          f"{'yes' if ok_cons(rp.T_target_source) else 'NO'}"
                          f"{'' if rp.converged == ok_cons(rp.T_target_source) else ' (flag disagrees!)'}")
         print("| " + " | ".join(cells) + " |")
+    mss = [x[0] for x in omp_runs]
+    r = omp_runs[0][1]
+    ratio = (f"{statistics.median([a / b for a, b in zip(mss, gicp_ms, strict=True)]):.2f}"
+             if len(gicp_ms) == len(mss) else "n/a")
+    cells = ["v2imap NDT ndt_omp-compatible (grid at 0, ndt_omp covariance, DIRECT7, 1 m only)",
+             "1", f"{statistics.median(mss):.1f}", ratio, str(r.iterations),
+             fmt(delta(C, r.T_target_source)), fmt(delta(T_opt, r.T_target_source))]
+    for init in inits.values():
+        rp = ndt_align(src, m_omp, init_T_target_source=init, options=omp_opts)
+        d = delta(C, rp.T_target_source)
+        cells.append(f"{fmt(d)}, {rp.iterations}, {'yes' if ok_cons(rp.T_target_source) else 'NO'}")
+    print("| " + " | ".join(cells) + " |")
     for (meth, th), rows in anchors.items():
         mss = [x["median_ms"] for x in rows]
         ratio = (f"{statistics.median([a / b for a, b in zip(mss, gicp_ms, strict=True)]):.2f}"
@@ -288,6 +317,19 @@ def main(argv=None) -> int:
     for name, th, ms, dc, p1, p2 in REFERENCE_ROWS:
         print(f"| {name} (REFERENCE.md, not this run: PCL not installed) | {th} | {ms} | "
               f"{ms / 26.5:.2f} (vs REFERENCE's 26.5) | - | {dc} | - | {p1} | {p2} |")
+
+    print()
+    print("Accuracy goal (within 1 cm / 0.05° of REFERENCE's NDT optimum):")
+    for name, res in (("defaults (grid offset, PCL covariance, 8-4-2-1 m)", ours[("DIRECT7", 1)][0][1]),
+                      ("ndt_omp-compatible preset", omp_runs[0][1])):
+        dt, dr = delta(T_opt, res.T_target_source)
+        print(f"  {name}: {dt * 100:.2f} cm / {dr:.3f}° -> "
+              f"{'met' if dt <= 0.01 and dr <= 0.05 else 'MISSED'}")
+    g, step = reference_stationarity(src, m_omp, T_opt)
+    print(f"  under the ndt_omp-compatible objective, the REFERENCE pose is not a stationary "
+          f"point: |gradient| {g:.0f} (score units), Newton step there "
+          f"{step[0] * 100:.2f} cm / {step[1]:.3f}° (ndt_omp stops on a step < 1 cm, so its "
+          f"'optimum' is where its More-Thuente search stopped)")
 
     # basin sweep around each method's own identity result (ours) / the consensus (anchors)
     print()

@@ -4,7 +4,10 @@ The source paper's method: the first frame is the reference; each later frame is
 with NDT to the map built so far and merged into it. Around that core:
 
 * **Prediction.** A moving sensor is predicted with constant velocity from its last two kept
-  poses (and its sweep is de-skewed with the same motion when points carry ``time_offset_ns``);
+  poses; its sweep is de-skewed (points with ``time_offset_ns``) with the motion over the last
+  ``deskew_window`` poses, then again with the motion the registration found. While the first
+  motion is being found, x/y/heading come from NDT without the ground and the second frame is
+  levelled on the reference sweep's ground (either error would tilt or turn the whole map);
   a static roadside sensor is predicted at its last pose and NDT estimates the per-frame mount
   jitter (reported as ``correction`` against the station's reference pose). ``mode="auto"``
   decides per input from the first frames' motion.

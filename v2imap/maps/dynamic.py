@@ -47,7 +47,10 @@ class DynamicOptions:
     """How moving objects are told apart from the static background.
 
     ``min_hits``: frames a voxel must be hit in to be kept at all (``moving_min_hits`` when a
-    sensor moved: it sees each place from many positions, a passing car only briefly). ``static_min_fraction``: for
+    sensor moved: it sees each place from many positions, a passing car only briefly). ``moving_min_span``: for a
+    moving sensor, frames between a voxel's first and last hit (a passing car fills a voxel for a
+    few frames; background stays in view while the sensor drives by; capped at half the frames
+    integrated). ``static_min_fraction``: for
     a static sensor, the fraction of the frames since a voxel was first hit in which it must be
     hit again (a fixed sensor fires along the same rays every sweep, so background is hit in
     nearly every frame it is not hidden; a car that passed or waited at the light is not).
