@@ -126,6 +126,122 @@ def reference_stationarity(src, m, T) -> tuple[float, tuple[float, float]]:
                                       math.degrees(float(np.linalg.norm(step[3:]))))
 
 
+def _euler_R(a: np.ndarray) -> np.ndarray:
+    """PCL/ndt_omp's rotation of pose vector angles: AngleAxis X · Y · Z."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler("XYZ", a).as_matrix()
+
+
+def _euler_T(p: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = _euler_R(p[3:]), p[:3]
+    return T
+
+
+def _euler_derivs(ev, p: np.ndarray):
+    """Score, gradient and Hessian in ndt_omp's (x, y, z, roll, pitch, yaw) parameters, from our
+    kernel's (left rotation-vector perturbation) ones by the chain rule."""
+    from scipy.spatial.transform import Rotation
+
+    def omega(dp):
+        return Rotation.from_matrix(_euler_R(p[3:] + dp) @ _euler_R(p[3:]).T).as_rotvec()
+
+    s, g, H, _ = ev.derivatives(_euler_T(p))
+    eye = np.eye(3)
+    J = np.stack([(omega(1e-5 * eye[i]) - omega(-1e-5 * eye[i])) / 2e-5 for i in range(3)], 1)
+    h = 1e-4
+    W = np.array([[g[3:] @ (omega(h * (eye[i] + eye[j])) - omega(h * (eye[i] - eye[j]))
+                            - omega(h * (eye[j] - eye[i])) + omega(-h * (eye[i] + eye[j])))
+                   / (4 * h * h) for j in range(3)] for i in range(3)])
+    Jf = np.eye(6)
+    Jf[3:, 3:] = J
+    He = Jf.T @ H @ Jf
+    He[3:, 3:] += W
+    return s, Jf.T @ g, He
+
+
+def _mt_trial(iv, a_t, f_t, g_t):
+    """More-Thuente trial value selection (the paper's cases 1-4, as PCL's code)."""
+    a_l, f_l, g_l, a_u, f_u, g_u = iv
+
+    def cubic(a0, f0, g0):
+        z = 3 * (f_t - f0) / (a_t - a0) - g_t - g0
+        w = math.sqrt(max(z * z - g_t * g0, 0.0))
+        return a0 + (a_t - a0) * (w - g0 - z) / (g_t - g0 + 2 * w)
+
+    if f_t > f_l:
+        a_c = cubic(a_l, f_l, g_l)
+        a_q = a_l - 0.5 * (a_l - a_t) * g_l / (g_l - (f_l - f_t) / (a_l - a_t))
+        return a_c if abs(a_c - a_l) < abs(a_q - a_l) else 0.5 * (a_q + a_c)
+    if g_t * g_l < 0 or abs(g_t) <= abs(g_l):
+        a_c = cubic(a_l, f_l, g_l)
+        a_s = a_l - (a_l - a_t) / (g_l - g_t) * g_l
+        if g_t * g_l < 0:
+            return a_c if abs(a_c - a_t) >= abs(a_s - a_t) else a_s
+        nxt = a_c if abs(a_c - a_t) < abs(a_s - a_t) else a_s
+        far = a_t + 0.66 * (a_u - a_t)
+        return min(far, nxt) if a_t > a_l else max(far, nxt)
+    return cubic(a_u, f_u, g_u)
+
+
+def _mt_update(iv, a_t, f_t, g_t):
+    a_l, f_l, g_l, a_u, f_u, g_u = iv
+    if f_t > f_l:
+        return (a_l, f_l, g_l, a_t, f_t, g_t), False
+    if g_t * (a_l - a_t) > 0:
+        return (a_t, f_t, g_t, a_u, f_u, g_u), False
+    if g_t * (a_l - a_t) < 0:
+        return (a_t, f_t, g_t, a_l, f_l, g_l), False
+    return iv, True
+
+
+def emulate_ndt_omp(src, m, *, step_size=0.1, eps=0.01, max_iterations=35):
+    """ndt_omp's optimiser (Newton on the Euler pose vector, More-Thuente line search in
+    [eps/2, step_size], stop when the accepted step < eps or past max_iterations) on our
+    ndt_omp-compatible objective, from identity: where ndt_omp would stop on that objective."""
+    from v2imap.maps.ndt import _Evaluator
+
+    ev = _Evaluator(src, m.level(1.0), "DIRECT7", 0.55)
+    mu, nu = 1e-4, 0.9
+    p = np.zeros(6)
+    s, g, H = _euler_derivs(ev, p)
+    it = 0
+    while True:
+        d = np.linalg.lstsq(H, -g, rcond=None)[0]
+        n = float(np.linalg.norm(d))
+        if n == 0 or not math.isfinite(n):
+            break
+        d /= n
+        phi0, dphi0 = -s, -(g @ d)
+        if dphi0 > 0:
+            d, dphi0 = -d, -dphi0
+        iv = (0.0, 0.0, (1 - mu) * dphi0) * 2
+        a = min(max(n, eps / 2), step_size)
+        done, open_interval, trials = False, True, 0
+        while True:
+            s, g, H = _euler_derivs(ev, p + a * d)
+            phi, dphi = -s, -(g @ d)
+            psi, dpsi = phi - phi0 - mu * dphi0 * a, dphi - mu * dphi0
+            if trials:
+                if open_interval and psi <= 0 and dpsi >= 0:
+                    open_interval = False
+                    a_l, f_l, g_l, a_u, f_u, g_u = iv
+                    iv = (a_l, f_l + phi0 - mu * dphi0 * a_l, g_l + mu * dphi0,
+                          a_u, f_u + phi0 - mu * dphi0 * a_u, g_u + mu * dphi0)
+                iv, done = _mt_update(iv, a, psi, dpsi) if open_interval else _mt_update(iv, a, phi, dphi)
+            if done or trials >= 10 or (psi <= 0 and dphi <= -nu * dphi0):
+                break
+            a = _mt_trial(iv, a, psi, dpsi) if open_interval else _mt_trial(iv, a, phi, dphi)
+            a = min(max(a, eps / 2), step_size)
+            trials += 1
+        p = p + a * d
+        if it > max_iterations or (it and abs(a) < eps):
+            break
+        it += 1
+    return _euler_T(p), it + 1
+
+
 def extra_engine(argv: list[str]) -> int:
     """The anchors' ``run_anchors.sh`` EXTRA hook: ``bench_ndt.py --extra TAG [--repeats N]
     [--max-iter N] [--init "16 numbers"]`` prints one harness JSON line per variant, so where
@@ -328,8 +444,12 @@ def main(argv=None) -> int:
     g, step = reference_stationarity(src, m_omp, T_opt)
     print(f"  under the ndt_omp-compatible objective, the REFERENCE pose is not a stationary "
           f"point: |gradient| {g:.0f} (score units), Newton step there "
-          f"{step[0] * 100:.2f} cm / {step[1]:.3f}° (ndt_omp stops on a step < 1 cm, so its "
-          f"'optimum' is where its More-Thuente search stopped)")
+          f"{step[0] * 100:.2f} cm / {step[1]:.3f}°")
+    T_emu, it_emu = emulate_ndt_omp(src, m_omp)
+    print(f"  ndt_omp's optimiser emulated on that objective (Newton on Euler angles, More-Thuente, "
+          f"stop at step < 1 cm) stops after {it_emu} iterations at {fmt(delta(T_opt, T_emu))} from "
+          f"REFERENCE and {fmt(delta(omp_runs[0][1].T_target_source, T_emu))} from our optimum "
+          f"of it: REFERENCE's pose is not reproduced by the model as documented")
 
     # basin sweep around each method's own identity result (ours) / the consensus (anchors)
     print()

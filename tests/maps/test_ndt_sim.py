@@ -56,3 +56,21 @@ def test_vehicle_scan_to_roadside_scan(views):
     # against one HDL-32E sweep keeps a sampling bias of that order (the 0.02 deg goal holds
     # for scans against the map, above), so the rotation bound here is 0.06 deg
     assert dt <= 0.005 and dr <= 0.06
+
+
+def test_vehicle_scan_to_roadside_scan_min_points_10(views):
+    """Scan to scan, voxels with 6-9 points (a few beams grazing a voxel) give biased Gaussians;
+    requiring 10 (``NdtOptions.min_points_per_voxel``, no map rebuild) meets the 0.02° goal:
+    measured 2.2 mm / 0.006° here vs 2.7 mm / 0.050° with the default 6 (seed 0, 10 frames:
+    max 0.057° → 0.020°; seed 1: 0.107° → 0.023°)."""
+    from v2imap.maps.ndt import NdtOptions
+
+    src, T_v = views["vehicle"]
+    tgt, T_rs = views["roadside"]
+    T_true = invert_T(T_rs) @ T_v
+    init = T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05) @ T_true
+    m = NdtMap.build(tgt, 1.0)
+    r = ndt_align(src, m, init_T_target_source=init, options=NdtOptions(min_points_per_voxel=10))
+    assert r.converged, r.reason
+    dt, dr = _err(T_true, r.T_target_source)
+    assert dt <= 0.005 and dr <= 0.02, (dt, dr)

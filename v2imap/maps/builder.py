@@ -133,6 +133,8 @@ class BuildMapOptions:
     ground_max_correction_deg: float = 1.0
     ground_max_shift_m: float = 0.2
     ground_min_hits: int = 1
+    # level the second frame on the held-back reference sweep's ground
+    ground_on_reference: bool = True
     # motion
     deskew: bool = True
     deskew_refine: bool = True
@@ -734,7 +736,8 @@ class MapBuilder:
         T = res.T_target_source
         if opts.ground_correction and seg.mode != "static" and self._usable(res):
             ref_occ = None
-            if pending is not None and pending["is_reference"] and len(self.occupancy) == 0:
+            if (opts.ground_on_reference and pending is not None and pending["is_reference"]
+                    and len(self.occupancy) == 0):
                 # the map is still only the held-back reference frame: level the second frame
                 # on its ground (de-skewed with the motion just found), the one surface whose
                 # pose is exact — left unlevelled, the second frame's NDT pitch error becomes

@@ -3,7 +3,8 @@ map building and localization.
 
 API
 ---
-``NdtMap.build(points_xyz, resolutions, *, min_points_per_voxel=6, eigenvalue_ratio=0.01, grid_origin=...)``
+``NdtMap.build(points_xyz, resolutions, *, min_points_per_voxel=6, eigenvalue_ratio=0.01, grid_origin=..., covariance_model="pcl")``
+(``NdtMap.build_ndt_omp_compatible`` + ``NdtOptions.ndt_omp_compatible()``: koide3/ndt_omp's objective)
     Voxel Gaussians of a target cloud at one or more resolutions (metres). Built once and
     reused; ``add_points(points_xyz)`` extends it incrementally (running sums per voxel, only
     touched voxels recomputed). Coarser resolutions that are integer multiples of a built one

@@ -18,6 +18,8 @@ unbiased covariance ``(Σxx^T - n μμ^T)/(n-1)``; voxels with fewer than
 raised to it. One deliberate difference: PCL drops a voxel whose smallest eigenvalue is
 slightly negative from round-off (an exactly planar patch); we clamp it like any other small
 eigenvalue, so noise-free planes keep their Gaussians.
+``covariance_model="ndt_omp"`` instead reproduces koide3/ndt_omp: the ML covariance times
+(n-1)/n and negative-eigenvalue voxels dropped.
 """
 
 from __future__ import annotations
