@@ -38,8 +38,8 @@ class Box3D:
 
     def corners(self) -> np.ndarray:
         """(8,3) corners: bottom face first (counter-clockwise from front-left), then top."""
-        l, w, h = self.size_lwh
-        x = np.array([l, -l, -l, l, l, -l, -l, l]) / 2
+        length, w, h = self.size_lwh
+        x = np.array([length, -length, -length, length, length, -length, -length, length]) / 2
         y = np.array([w, w, -w, -w, w, w, -w, -w]) / 2
         z = np.array([-h, -h, -h, -h, h, h, h, h]) / 2
         c, s = np.cos(self.yaw), np.sin(self.yaw)
