@@ -380,7 +380,7 @@ def test_hdl32_pair_optimum_and_basin(shared_data):
     assert r.converged, r.reason
     dt, dr = err(r.T_target_source, T_ref)
     # ndt_omp's pose is 1.8 cm / 0.06 deg short of the maximum of the same score (our pose
-    # scores higher in every search mode); see docs/readme/30-register.md
+    # scores higher in every search mode); see the README, section `v2imap register`
     assert dt < 0.025 and dr < 0.08
     assert score_pose(src, m, r.T_target_source)[0] > score_pose(src, m, T_ref)[0]
     for x, y, yaw in ((1.0, 0.5, 5.0), (3.0, 0.0, 15.0)):

@@ -14,7 +14,7 @@ Layouts (every function says which it takes):
 
 Everything is float64. The intersection polygon of two rectangles is exact for identical or
 edge-sharing boxes (unlike the float32 CUDA kernel of the official KITTI evaluation, which
-returns ~0 for a box and its copy — see ``docs/readme/80-evaluate.md``). Boxes with a
+returns ~0 for a box and its copy — see the README, section `v2imap evaluate`). Boxes with a
 non-positive length or width (KITTI ``DontCare`` lines) have IoU 0 with everything.
 
 ``backend="numba"`` (default) runs the Sutherland-Hodgman kernel in
