@@ -239,3 +239,48 @@ def test_sparse_boxes_take_the_heading_of_well_seen_ones():
     # turned about the points' centroid (21, 0): the centre moves on a circle around it
     assert np.linalg.norm(out[1].center_xyz[:2] - [21.0, 0.0]) == pytest.approx(1.0)
     assert np.degrees(out[2].yaw) == pytest.approx(75.0)        # 30 deg off: left alone
+
+
+def _queue_points():
+    """A well-seen car and, 6 m behind it in the same lane, a car of which the sensor sees one
+    scan line running diagonally across its roof (as the simulated roadside lidar sees a queued
+    car at 45 m): the line alone fixes no heading."""
+    rng = np.random.default_rng(3)
+    yaw = np.radians(45.0)
+    R = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    sensor_local = np.array([20.7, 12.4])
+    s = rng.uniform(-0.5, 0.5, 160)
+    z = rng.uniform(0.5, 1.4, 160)
+    front = np.c_[np.full(80, 6.0 + 2.2), s[:80] * 1.8]    # the leading car's faces towards
+    side = np.c_[6.0 + s[80:] * 4.4, np.full(80, 0.9)]      # the sensor
+    lead = np.c_[np.vstack([front, side]) @ R.T, z]
+    t = np.linspace(0.0, 1.0, 24)[:, None]
+    ring = np.array([-0.26, -0.84]) + t * np.array([-0.99, 1.72])   # across the roof
+    sparse = np.vstack([np.c_[ring @ R.T, np.full(24, 1.5)],
+                        np.r_[R @ [0.92, -0.88], 1.16]])           # and one point of its bonnet
+    pts = np.vstack([lead, sparse]) + rng.normal(0, 0.01, (len(lead) + len(sparse), 3))
+    return pts, R @ sensor_local, np.zeros(2)
+
+
+@pytest.mark.parametrize("radius", [35.0, 0.0])
+def test_sparse_queued_car_takes_the_axis_of_its_neighbour(radius):
+    from v2imap.detect.background import _cluster_boxes, _refit_sparse
+
+    pts, sensor_xy, c2 = _queue_points()
+    opts = BackgroundOptions(refit_sparse_radius=radius)
+    found = [(b, False) for b in _cluster_boxes(pts, np.zeros(len(pts)), sensor_xy, opts, None)]
+    found = _refit_sparse(found, sensor_xy, opts, None)
+    boxes = [b for b, _ in found if b.label == "Car"]
+    lead = max(boxes, key=lambda b: np.linalg.norm(b.center_xyz[:2] - c2))
+    back = min(boxes, key=lambda b: np.linalg.norm(b.center_xyz[:2] - c2))
+    assert abs(np.degrees(np.angle(np.exp(2j * (lead.yaw - np.radians(45.0))))) / 2) < 3.0
+    off = abs(np.degrees(np.angle(np.exp(2j * (back.yaw - np.radians(45.0))))) / 2)
+    if radius > 0:
+        # the length runs along the lane (mod 180 deg) and the box stays in the lane
+        assert off < 1.0 and back.extra["refit_deg"] != 0
+        d = back.center_xyz[:2] - c2
+        lateral = abs(d[1] - d[0]) / np.sqrt(2.0)     # distance from the 45 deg lane axis
+        assert lateral < 0.3
+        assert back.size_lwh[0] == pytest.approx(4.4, abs=0.3)
+    else:
+        assert off > 20.0     # the line alone: heading tens of degrees off the lane

@@ -110,6 +110,10 @@ class BackgroundOptions:
                                      # the map never saw: the vehicle in a roadside map)
     static_objects: bool = True      # also report vehicle-shaped clusters of static points
     static_score_scale: float = 0.6
+    static_min_visible: float = 1.3  # shortest visible extent of a static (map) vehicle cluster
+    refit_sparse_radius: float = 35.0  # > 0: a sparse vehicle box with a well-seen vehicle this
+                                      # close (a queue, a parking row) is refitted at its axis
+    refit_sparse_lateral: float = 3.0  # > 0: ... and within this of that vehicle's axis line
     score_points: float = 15.0       # score = n / (n + score_points)
     use_kernels: bool = True         # numba kernels (False: the numpy twins)
     level_map: bool = True           # work in a ground-aligned frame (a map built from a tilted
@@ -457,7 +461,7 @@ def classify_size(length: float, width: float, height: float) -> str | None:
 
 def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
                       options: BackgroundOptions, free: _FreeSpace | None = None,
-                      headings: np.ndarray | None = None) -> Box3D | None:
+                      headings: np.ndarray | None = None, axis: float | None = None) -> Box3D | None:
     theta, (min1, max1), (min2, max2) = fit_lshape(pts[:, :2], options.heading_step_deg,
                                                    headings=headings)
     top = float(pts[:, 2].max())
@@ -510,6 +514,8 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
                 t, a1, b1, a2, b2 = theta, min1, max1, min2, max2
             if (b2 - a2) > prior.width + 0.4 or (turn and (b1 - a1) > prior.length + 0.4):
                 continue  # this heading does not fit the class (longer than the prior is kept)
+            if axis is not None and abs(np.angle(np.exp(2j * (t - axis)))) > 0.1:
+                continue  # the length lies along the given axis (a neighbour's, mod 180 deg)
             f1 = np.array([np.cos(t), np.sin(t)])
             f2 = np.array([-np.sin(t), np.cos(t)])
             q1, q2 = pts[:, :2] @ f1, pts[:, :2] @ f2
@@ -557,7 +563,7 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
                         "centroid_xy": pts[:, :2].mean(axis=0).tolist()})
 
 
-def _static_vehicle(box: Box3D) -> bool:
+def _static_vehicle(box: Box3D, min_visible: float = 1.5) -> bool:
     """A cluster of map points reported as a parked vehicle: car, van or truck, with visible
     extents no larger than the class allows (street furniture is rarely that shape)."""
     if box.label not in ("Car", "Van", "Truck"):
@@ -566,7 +572,7 @@ def _static_vehicle(box: Box3D) -> bool:
         return False
     length, width = box.extra["visible_lw"]
     lmax, wmax = _MAX_VISIBLE[box.label]
-    return 1.5 <= length <= lmax and width <= wmax
+    return min_visible <= length <= lmax and width <= wmax
 
 
 def _inside(box: Box3D, pts_xy: np.ndarray, margin: float) -> np.ndarray:
@@ -796,26 +802,47 @@ def _refit_sparse(found: list[tuple[Box3D, bool]], sensor_xy: np.ndarray, option
     ``weak_points`` points and a heading within ``refit_sparse_max_deg`` of a road direction
     is fitted again on its points with that heading alone: extent, completion and free-space
     choice then follow from the right axes (rotating the finished box would not)."""
-    strong = np.array([b.yaw for b, _ in found
-                       if b.label in _VEHICLES and b.extra.get("num_points", 0) >= strong_points])
+    well = [b for b, _ in found if b.label in _VEHICLES and b.extra.get("num_points", 0) >= strong_points]
+    strong = np.array([b.yaw for b in well])
     if len(strong) == 0:
         return found
+    strong_xy = np.array([b.center_xyz[:2] for b in well])
     out = []
     for b, static in found:
         cl = b.extra.get("_cluster")
         if cl is None or b.label not in _VEHICLES or b.extra.get("num_points", 0) >= weak_points:
             out.append((b, static))
             continue
-        d = np.angle(np.exp(4j * (strong - b.yaw))) / 4
-        k = int(np.argmin(np.abs(d)))
-        if abs(d[k]) < 1e-6 or abs(d[k]) > np.radians(options.refit_sparse_max_deg):
-            out.append((b, static))
-            continue
-        nb = _box_from_cluster(cl[0], cl[1], sensor_xy, options, free, headings=np.array([b.yaw + d[k]]))
+        axis = None
+        off = b.center_xyz[:2] - strong_xy
+        near = (np.linalg.norm(off, axis=1)
+                if options.refit_sparse_radius > 0 else np.full(len(strong), np.inf))
+        if options.refit_sparse_lateral > 0:
+            # the same lane or parking row: beside the neighbour's axis line, not across it
+            lateral = np.abs(off[:, 1] * np.cos(strong) - off[:, 0] * np.sin(strong))
+            near = np.where(lateral <= options.refit_sparse_lateral, near, np.inf)
+        j = int(np.argmin(near))
+        if near[j] <= options.refit_sparse_radius:
+            # queued and parked neighbours share one axis: mod 180 deg, so the neighbour also
+            # tells a sparse line across the car from one along it (mod 90 cannot)
+            delta = float(np.angle(np.exp(2j * (strong[j] - b.yaw))) / 2)
+            axis = float(strong[j])
+            if abs(delta) < 1e-6:
+                out.append((b, static))
+                continue
+        else:
+            d = np.angle(np.exp(4j * (strong - b.yaw))) / 4
+            k = int(np.argmin(np.abs(d)))
+            delta = float(d[k])
+            if abs(delta) < 1e-6 or abs(delta) > np.radians(options.refit_sparse_max_deg):
+                out.append((b, static))
+                continue
+        nb = _box_from_cluster(cl[0], cl[1], sensor_xy, options, free, headings=np.array([b.yaw + delta]),
+                               axis=axis)
         if nb is None or nb.label not in _VEHICLES:
             out.append((b, static))
             continue
-        nb.extra["refit_deg"] = round(float(np.degrees(d[k])), 2)
+        nb.extra["refit_deg"] = round(float(np.degrees(delta)), 2)
         if "background_fraction" in b.extra:
             nb.extra["background_fraction"] = b.extra["background_fraction"]
         out.append((nb, static))
@@ -908,11 +935,11 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
         # use of the map's occupancy here loses the parked cars whose faces the map lacks);
         # the fraction of map points is kept in ``extra["background_fraction"]``
         found = [(box, False) for box in _cluster_boxes(pm, ground, sensor_xy, options, free, bg)]
-    if options.align_sparse and options.refit_sparse_max_deg > 0:
+    if options.align_sparse and (options.refit_sparse_max_deg > 0 or options.refit_sparse_radius > 0):
         found = _refit_sparse(found, sensor_xy, options, free)
     for box, static in found:
         box.extra.pop("_cluster", None)
-        if static and not _static_vehicle(box):
+        if static and not _static_vehicle(box, options.static_min_visible):
             continue  # static poles, bushes, kiosks: only clear car/van shapes are trusted
         scale = options.static_score_scale if static else 1.0
         boxes.append(replace(box, score=box.score * scale, frame_id="map",
