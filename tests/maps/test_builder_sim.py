@@ -100,3 +100,35 @@ def test_checkpoint_state_restores_builder_exactly(roadside):
     np.testing.assert_allclose(a.trajectory.T_world_sensor, b.trajectory.T_world_sensor, atol=1e-6)
     assert len(a.points_local) == len(b.points_local)
     assert isinstance(b.trajectory, Trajectory)
+
+
+def _start_error_m(b: MapBuilder, gt, n: int) -> float:
+    T = b.result().trajectory.T_world_sensor[:n]
+    return float(np.sqrt(np.mean(np.sum((T[:, :3, 3] - gt.T_world_sensor[:n, :3, 3]) ** 2, axis=1))))
+
+
+def test_bootstrap_refinement_of_the_start_up_frames(vehicle):
+    scn, scans, gt = vehicle
+    n = 14
+    runs = {}
+    for frames in (0, 10):
+        b = MapBuilder(BuildMapOptions(bootstrap_refine_frames=frames), T_map_first=gt.T_world_sensor[0])
+        for s in scans[:n]:
+            b.add_scan(s)
+        runs[frames] = b
+    on, off = runs[10], runs[0]
+    assert on._boot is None and on.result().stats["kept"] == n
+    # re-de-skewed with the known velocity and registered against each other, the start-up
+    # frames sit closer to the truth than their first, bootstrapped registration left them
+    e_on, e_off = _start_error_m(on, gt, n), _start_error_m(off, gt, n)
+    assert e_on <= 0.03 and e_on < e_off, (e_on, e_off)
+    # a checkpoint taken during the start-up restores the frames waiting for the refinement
+    half = MapBuilder(BuildMapOptions(), T_map_first=gt.T_world_sensor[0])
+    for s in scans[:5]:
+        half.add_scan(s)
+    arrays, meta = half.state()
+    resumed = MapBuilder.from_state(arrays, meta, BuildMapOptions())
+    for s in scans[5:n]:
+        resumed.add_scan(s)
+    np.testing.assert_allclose(resumed.result().trajectory.T_world_sensor,
+                               on.result().trajectory.T_world_sensor, atol=1e-6)

@@ -145,6 +145,15 @@ class BuildMapOptions:
     deskew_window: int = 5
     # de-skew / register rounds while the first motion is being found (both sweeps smeared)
     deskew_bootstrap_rounds: int = 3
+    # bootstrap refinement: once this many frames of the first (moving) input are kept, the
+    # velocity is known — re-de-skew them all with it, re-register each against the map of
+    # the others and rebuild the map from them (the start-up frames were de-skewed with a
+    # guessed motion and registered against a near-empty map; their error would otherwise be
+    # locked into the map for good). 0 = off.
+    bootstrap_refine_frames: int = 10
+    bootstrap_refine_rounds: int = 2
+    # de-skewing velocity of a start-up frame: the motion over this many frames either side
+    bootstrap_refine_window: int = 4
     # where the in-plane motion (x, y, yaw) comes from the registration without the ground:
     # "bootstrap" (while the map is the first sweep alone, whose ground rings travel with the
     # sensor and pull the second frame towards "no motion"), "always" or "never"
@@ -432,6 +441,8 @@ class MapBuilder:
         self.consecutive_failures = 0
         self.keyframes = 0
         self._pending: dict[str, Any] | None = None
+        # the first input's start-up frames, kept for the bootstrap refinement
+        self._boot: list[dict[str, Any]] | None = [] if self.options.bootstrap_refine_frames > 1 else None
         self.timing = {"align_ms": 0.0, "integrate_ms": 0.0, "carve_ms": 0.0, "frame_ms": 0.0}
 
     # -- frames ----------------------------------------------------------------------------
@@ -884,6 +895,95 @@ class MapBuilder:
         self.poses.append(T.copy())
         self.pose_inputs.append(seg.index)
         self._decide_mode(seg)
+        if self._boot is not None:
+            if (seg.index != 0 or seg.mode == "static"
+                    or scan.fields.get("time_offset_ns") is None or not self.options.deskew):
+                self._boot = None
+            else:
+                self._boot.append({"scan": scan, "pose_index": len(self.poses) - 1,
+                                   "keyframe": bool(keyframe), "frame": self.frame - 1})
+                if len(self._boot) >= self.options.bootstrap_refine_frames:
+                    self._bootstrap_refine(seg)
+
+    def _bootstrap_refine(self, seg: _Segment) -> None:
+        """Re-de-skew the start-up frames with the velocity now known, re-register each
+        against the others and rebuild the map (occupancy and NDT target) from them."""
+        from .ndt import NdtMap
+
+        opts = self.options
+        boot, self._boot = self._boot, None
+        n = len(boot)
+        if (n < 2 or self._pending is not None or self.frame != n or seg.mode != "moving"
+                or [b["frame"] for b in boot] != list(range(n))):
+            return
+        t0 = time.perf_counter()
+        poses = [self.poses[b["pose_index"]].copy() for b in boot]
+        stamps = [int(b["scan"].stamp_ns) for b in boot]
+        w = max(1, opts.bootstrap_refine_window)
+
+        def deskewed(k: int) -> np.ndarray:
+            a, c = max(0, k - w), min(n - 1, k + w)
+            dt = (stamps[c] - stamps[a]) * 1e-9
+            sc = boot[k]["scan"]
+            if dt <= 0:
+                return sc.points_xyz
+            tw = log_se3(invert_T(poses[a]) @ poses[c]) / dt
+            return deskew_points(sc.points_xyz, sc.fields["time_offset_ns"],
+                                 _deskew_twist(tw, opts.deskew_planar))
+
+        saved_map = self.ndt_map
+        pts_s: list[np.ndarray] = []
+        try:
+            for _ in range(max(1, opts.bootstrap_refine_rounds)):
+                pts_s = [deskewed(k) for k in range(n)]
+                cells = [voxel_centroids(self._to_local(p, T), opts.voxel)[0]
+                         for p, T in zip(pts_s, poses, strict=True)]
+                # the first frame's pose defines the map: it stays, the others move onto it
+                for k in range(1, n):
+                    others = np.vstack([c for j, c in enumerate(cells) if j != k])
+                    self.ndt_map = NdtMap.build(others, [opts.resolution])
+                    self.ndt_map.prepare(self._ndt_options)
+                    try:
+                        res = self._align(pts_s[k], poses[k], seg, coarse=False)
+                    except RegistrationError:
+                        continue
+                    if not self._usable(res):
+                        continue
+                    T = res.T_target_source
+                    if opts.ground_correction:
+                        occ = VoxelOccupancy(opts.voxel)
+                        occ.integrate(others, None, 0)
+                        T = self._ground_correction(pts_s[k], T, occ)
+                    d_m, d_deg = _pose_delta(poses[k], T)
+                    if d_m > 0.3 or d_deg > 1.0:
+                        continue  # not a refinement: keep what the run found
+                    poses[k] = T
+                    cells[k] = voxel_centroids(self._to_local(pts_s[k], T), opts.voxel)[0]
+        finally:
+            self.ndt_map = saved_map
+        pts_s = [deskewed(k) for k in range(n)]
+        # rebuild the map from the refined frames, in their order (frame clock unchanged)
+        self.occupancy = VoxelOccupancy(opts.voxel)
+        dyn = opts.dynamic
+        kf: list[np.ndarray] = []
+        for k, b in enumerate(boot):
+            local = self._to_local(pts_s[k], poses[k])
+            self.occupancy.integrate(local, b["scan"].fields.get("intensity"), b["frame"])
+            if dyn.enabled and b["frame"] % max(dyn.carve_every, 1) == 0:
+                self.occupancy.carve(pts_s[k], poses[k], b["frame"], dyn)
+            if b["keyframe"] or k == 0:
+                kf.append(voxel_centroids(local, opts.voxel)[0])
+        self.ndt_map = NdtMap.build(np.vstack(kf), [opts.resolution])
+        self.ndt_map.prepare(self._ndt_options)
+        for b, T in zip(boot, poses, strict=True):
+            self.poses[b["pose_index"]] = T.copy()
+        by_stamp = dict(zip(stamps, poses, strict=True))
+        seg.last = [(t, by_stamp.get(t, T).copy()) for t, T in seg.last]
+        kfs = [k for k, b in enumerate(boot) if b["keyframe"]]
+        if kfs:
+            seg.kf_T = poses[kfs[-1]].copy()
+        seg.ref_T = poses[0].copy()
+        self.timing["align_ms"] += (time.perf_counter() - t0) * 1e3
 
     def _is_keyframe(self, seg: _Segment, T: np.ndarray) -> bool:
         opts = self.options
@@ -966,6 +1066,18 @@ class MapBuilder:
             pending = {"T": p["T"].tolist(), "frame": p["frame"], "segment": p["segment"],
                        "is_reference": p["is_reference"], "pose_index": p["pose_index"],
                        "stamp_ns": int(sc.stamp_ns), "frame_id": sc.frame_id}
+        boot = None
+        if self._boot is not None:
+            # the start-up frames still waiting for the bootstrap refinement
+            boot = []
+            for k, bt in enumerate(self._boot):
+                sc = bt["scan"]
+                arrays[f"boot{k}_points"] = sc.points_xyz
+                for name, v in sc.fields.items():
+                    arrays[f"boot{k}_field_{name}"] = np.asarray(v)
+                boot.append({"pose_index": bt["pose_index"], "keyframe": bt["keyframe"],
+                             "frame": bt["frame"], "stamp_ns": int(sc.stamp_ns),
+                             "frame_id": sc.frame_id})
         segs = []
         for s in self.segments:
             segs.append({
@@ -985,6 +1097,7 @@ class MapBuilder:
             "ndt_num_points": int(self.ndt_map.num_points) if self.ndt_map is not None else 0,
             "options": self.options.to_dict(),
             "pending": pending,
+            "boot": boot,
         }
         return arrays, meta
 
@@ -1020,6 +1133,18 @@ class MapBuilder:
                           "T": np.array(p["T"]), "frame": int(p["frame"]),
                           "segment": int(p["segment"]), "is_reference": bool(p["is_reference"]),
                           "pose_index": int(p["pose_index"])}
+        boot = meta.get("boot")
+        if boot is None:
+            b._boot = None if b.frame > 0 else b._boot
+        else:
+            b._boot = []
+            for k, bt in enumerate(boot):
+                pre = f"boot{k}_field_"
+                fields = {n[len(pre):]: v for n, v in arrays.items() if n.startswith(pre)}
+                b._boot.append({"scan": Scan(arrays[f"boot{k}_points"], int(bt["stamp_ns"]),
+                                             bt["frame_id"], fields),
+                                "pose_index": int(bt["pose_index"]),
+                                "keyframe": bool(bt["keyframe"]), "frame": int(bt["frame"])})
         res = meta.get("ndt_resolutions") or []
         if res:
             m = NdtMap(res)
