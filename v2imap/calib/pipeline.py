@@ -170,7 +170,6 @@ def run_intrinsics_job(job: IntrinsicsJob, *, progress: Progress = _noop_progres
     board = job.board.spec()
     opts = IntrinsicsOptions(model=job.model)
     inputs = list(job.images) + ([job.bag] if job.bag else [])
-    out = prepare_output_dir(job.output, force=job.force, inputs=inputs)
     images = list(_image_sources(job))
     if job.max_images:
         images = images[: job.max_images]
@@ -180,7 +179,10 @@ def run_intrinsics_job(job: IntrinsicsJob, *, progress: Progress = _noop_progres
     if len(sizes) > 1:
         raise InputError(f"images of different sizes {sorted(sizes)}: calibrate one camera at a time")
     if not sizes:
-        raise InputError("none of the images could be read")
+        names = ", ".join(str(name) for name, _, _ in images[:3]) + (", ..." if len(images) > 3 else "")
+        raise InputError(f"none of the images could be read ({names}): give PNG/JPEG files or --bag")
+    # the output folder is made only once the inputs are known to be usable
+    out = prepare_output_dir(job.output, force=job.force, inputs=inputs)
     size = sizes.pop()
     dets = detect_views(images, board, progress=progress)
     good = [d for d in dets if d["found"]]
