@@ -26,6 +26,7 @@ from ..scan import Scan
 from .atomic import atomic_write
 
 __all__ = [
+    "pcd_raw_header",
     "read_cloud",
     "write_cloud",
     "read_pcd",
@@ -472,26 +473,21 @@ def _has_gaps(dt: np.dtype) -> bool:
     return end != dt.itemsize
 
 
-def write_pcd_raw(path: str | os.PathLike, arr: np.ndarray, *, fsync: bool = True,
-                  viewpoint: tuple[float, ...] = (0, 0, 0, 1, 0, 0, 0), width: int | None = None,
-                  height: int = 1) -> None:
-    """Binary PCD whose body is ``arr``'s bytes untouched (one write, no per-field copy): the
-    gaps of its dtype become ``_`` padding fields (SIZE 1, TYPE U, COUNT = gap), as PCL writes
-    padding. Little-endian, non-overlapping fields only."""
-    dt = arr.dtype
-    n = len(arr)
+def pcd_raw_header(dt: np.dtype, width: int, height: int = 1,
+                   viewpoint: tuple[float, ...] = (0, 0, 0, 1, 0, 0, 0)) -> str:
+    """The binary PCD header of points of dtype ``dt`` stored as their raw bytes: the gaps of
+    ``dt`` become ``_`` padding fields (SIZE 1, TYPE U, COUNT = gap), as PCL writes padding.
+    Little-endian, non-overlapping fields only."""
     fields = sorted((dt.fields[name][1], name, dt.fields[name][0]) for name in dt.names)
     names, dtypes, counts = [], [], []
     pos = 0
     for off, name, sub in fields:
-        if off < pos:
-            raise UsageError("PCD cannot describe overlapping fields")
+        if off < pos or sub.base.byteorder == ">":
+            raise UsageError("PCD cannot describe overlapping or big-endian fields")
         if off > pos:
             names.append("_")
             dtypes.append(np.dtype(np.uint8))
             counts.append(off - pos)
-        if sub.base.byteorder == ">":
-            raise UsageError("write_pcd_raw takes little-endian fields")
         names.append(name)
         dtypes.append(sub.base)
         counts.append(int(np.prod(sub.shape)) if sub.shape else 1)
@@ -500,9 +496,18 @@ def write_pcd_raw(path: str | os.PathLike, arr: np.ndarray, *, fsync: bool = Tru
         names.append("_")
         dtypes.append(np.dtype(np.uint8))
         counts.append(dt.itemsize - pos)
+    return _pcd_header_text(names, dtypes, counts, width, height, "binary", tuple(viewpoint))
+
+
+def write_pcd_raw(path: str | os.PathLike, arr: np.ndarray, *, fsync: bool = True,
+                  viewpoint: tuple[float, ...] = (0, 0, 0, 1, 0, 0, 0), width: int | None = None,
+                  height: int = 1) -> None:
+    """Binary PCD whose body is ``arr``'s bytes untouched (one write, no per-field copy); the
+    header is :func:`pcd_raw_header`."""
+    n = len(arr)
     if width is None:
         width = n // max(height, 1) if height else n
-    header = _pcd_header_text(names, dtypes, counts, width, height, "binary", tuple(viewpoint))
+    header = pcd_raw_header(arr.dtype, width, height, viewpoint)
     body = np.ascontiguousarray(arr).view(np.uint8).reshape(-1) if n else np.zeros(0, np.uint8)
     with atomic_write(path, "wb", fsync=fsync) as fh:
         fh.write(header.encode("ascii"))

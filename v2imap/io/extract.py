@@ -33,6 +33,7 @@ from .bags import (
     message_to_scan,
     open_bag,
 )
+from .clouds import pcd_raw_header
 from .index import INDEX_NAME, IndexRow, write_index
 
 __all__ = ["BagInfo", "TopicSummary", "bag_info", "ExtractConfig", "ExtractResult",
@@ -461,29 +462,3 @@ class _PcdWriter:
         errors = [f.exception() for f in self._futures if f.exception() is not None]
         self._futures = []
         return errors[0] if errors else None
-
-
-def pcd_raw_header(dt: np.dtype, n: int) -> str:
-    """The header ``clouds.write_pcd_raw`` writes for ``n`` points of dtype ``dt`` (gaps as
-    ``_`` padding fields; a test compares the two)."""
-    from .clouds import _pcd_header_text
-
-    fields = sorted((dt.fields[name][1], name, dt.fields[name][0]) for name in dt.names)
-    names, dtypes, counts = [], [], []
-    pos = 0
-    for off, name, sub in fields:
-        if off < pos or sub.base.byteorder == ">":
-            raise UsageError("PCD cannot describe overlapping or big-endian fields")
-        if off > pos:
-            names.append("_")
-            dtypes.append(np.dtype(np.uint8))
-            counts.append(off - pos)
-        names.append(name)
-        dtypes.append(sub.base)
-        counts.append(int(np.prod(sub.shape)) if sub.shape else 1)
-        pos = off + sub.itemsize
-    if pos < dt.itemsize:
-        names.append("_")
-        dtypes.append(np.dtype(np.uint8))
-        counts.append(dt.itemsize - pos)
-    return _pcd_header_text(names, dtypes, counts, n, 1, "binary", (0, 0, 0, 1, 0, 0, 0))
