@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import UsageError
 
-__all__ = ["setup_logging", "progress", "progress_task", "console", "print_table", "parse_xyzrpy",
+__all__ = ["setup_logging", "progress", "progress_task", "parse_numbers", "console", "print_table", "parse_xyzrpy",
            "force_option", "output_option"]
 
 T = TypeVar("T")
@@ -40,29 +40,14 @@ def setup_logging(*, debug: bool = False, quiet: bool = False) -> None:
 
 
 def progress(items: Iterable[T], *, total: int | None = None, description: str = "") -> Iterator[T]:
-    """Iterate with a rich progress bar (silent with --quiet or when stderr is not a terminal
-    wider than a line; the bar never goes to stdout, which scripts may parse)."""
-    if _QUIET:
-        yield from items
-        return
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
+    """Iterate with a rich progress bar on stderr (silent with --quiet; the bar never goes to
+    stdout, which scripts may parse)."""
     if total is None and hasattr(items, "__len__"):
         total = len(items)  # type: ignore[arg-type]
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), TimeRemainingColumn(), console=console(),
-                  transient=False) as bar:
-        task = bar.add_task(description, total=total)
+    with progress_task(description, total) as advance:
         for item in items:
             yield item
-            bar.advance(task)
+            advance()
 
 
 @contextlib.contextmanager
@@ -105,17 +90,24 @@ def _fmt(value: object) -> str:
     return str(value)
 
 
-def parse_xyzrpy(text: str) -> np.ndarray:
-    """``"x y z roll pitch yaw"`` (metres, degrees) to a 4x4 transform."""
-    from ..geometry import T_from_xyzrpy
-
+def parse_numbers(text: str, count: int, usage: str) -> list[float]:
+    """Exactly ``count`` numbers separated by spaces or commas; otherwise a usage error
+    ``<usage>, got '<text>'`` (``usage`` says which option takes what)."""
     try:
         values = [float(v) for v in text.replace(",", " ").split()]
     except ValueError:
         values = []
-    if len(values) != 6:
-        raise UsageError(f'--init takes six numbers "x y z roll pitch yaw" (m, deg), got {text!r}')
-    x, y, z, roll, pitch, yaw = values
+    if len(values) != count:
+        raise UsageError(f"{usage}, got {text!r}")
+    return values
+
+
+def parse_xyzrpy(text: str) -> np.ndarray:
+    """``"x y z roll pitch yaw"`` (metres, degrees) to a 4x4 transform."""
+    from ..geometry import T_from_xyzrpy
+
+    x, y, z, roll, pitch, yaw = parse_numbers(
+        text, 6, '--init takes six numbers "x y z roll pitch yaw" (m, deg)')
     return T_from_xyzrpy(x, y, z, *np.radians([roll, pitch, yaw]))
 
 

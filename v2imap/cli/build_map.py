@@ -10,16 +10,11 @@ _JOB_KEYS = ("origin", "tiles", "tile_prefix", "package", "topic", "max_frames",
 
 
 def _parse_origin(text: str | None):
-    from ..errors import UsageError
+    from ._common import parse_numbers
 
     if text is None:
         return None
-    try:
-        vals = [float(v) for v in text.replace(",", " ").split()]
-    except ValueError:
-        vals = []
-    if len(vals) != 3:
-        raise UsageError(f'--origin takes three numbers "x y z" (m, map frame), got {text!r}')
+    vals = parse_numbers(text, 3, '--origin takes three numbers "x y z" (m, map frame)')
     return tuple(vals)
 
 

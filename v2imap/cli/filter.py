@@ -10,17 +10,11 @@ __all__ = ["command"]
 
 
 def _box(text: str | None) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
-    from ..errors import UsageError
+    from ._common import parse_numbers
 
     if text is None:
         return None
-    try:
-        v = [float(x) for x in text.replace(",", " ").split()]
-    except ValueError:
-        v = []
-    if len(v) != 6:
-        raise UsageError(f'--crop-box takes six numbers "xmin ymin zmin xmax ymax zmax" (m), '
-                         f'got {text!r}')
+    v = parse_numbers(text, 6, '--crop-box takes six numbers "xmin ymin zmin xmax ymax zmax" (m)')
     return tuple(v[:3]), tuple(v[3:])
 
 
