@@ -197,10 +197,10 @@ class BuildMapOptions:
                                      f"(e.g. 2x, 4x) or set {name}: []")
 
     def ndt_options(self, static: bool = False):
-        from .ndt import NdtOptions
+        from .ndt import MAPPING_ENGINE_VALUES, NdtOptions
 
         ctf = self.static_coarse_to_fine if static else self.coarse_to_fine
-        kw = dict(resolution=self.resolution, coarse_to_fine=tuple(ctf),
+        kw = dict(MAPPING_ENGINE_VALUES, resolution=self.resolution, coarse_to_fine=tuple(ctf),
                   neighbor_search=self.neighbor_search, max_iterations=self.max_iterations,
                   num_threads=self.num_threads,
                   # the builder applies its own plausibility gates (see _register)

@@ -1263,6 +1263,7 @@ def _make_ndt_options(ndt, o: LocalizeOptions, *, search: bool = False):
     import dataclasses
 
     wanted = {
+        **ndt.MAPPING_ENGINE_VALUES,
         "resolution": o.resolution,
         "coarse_to_fine": tuple(o.search_coarse_to_fine if search else o.coarse_to_fine),
         "max_iterations": o.max_iterations,

@@ -92,7 +92,8 @@ from ..errors import InputError, RegistrationError, UsageError
 from .voxel_gaussians import COVARIANCE_MODELS, VoxelLevel
 
 __all__ = ["NdtOptions", "NdtMap", "DEFAULT_GRID_ORIGIN", "RegistrationResult", "ndt_align", "score_pose",
-           "gauss_constants", "NEIGHBOR_SEARCHES", "RegisterConfig", "register_clouds"]
+           "gauss_constants", "NEIGHBOR_SEARCHES", "RegisterConfig", "register_clouds",
+           "MAPPING_ENGINE_VALUES"]
 
 NEIGHBOR_SEARCHES = ("DIRECT1", "DIRECT7", "DIRECT26", "RADIUS")
 # Where voxel (0, 0, 0) starts, in metres. Not PCL's (0, 0, 0): man-made and simulated scenes
@@ -100,6 +101,10 @@ NEIGHBOR_SEARCHES = ("DIRECT1", "DIRECT7", "DIRECT26", "RADIUS")
 # turns the DIRECT7 score into a ridge that Newton cannot cross (NdtMap docstring).
 DEFAULT_GRID_ORIGIN = (0.3183, 0.2718, 0.1414)
 MIN_SOURCE_POINTS = 10
+# Engine values the map builder and the localizer were tuned on (their gates and health
+# thresholds are relative to scores under these). They apply them over NdtOptions' defaults,
+# so a change of a default for pairwise registration does not silently retune them.
+MAPPING_ENGINE_VALUES: dict = {"min_points_per_voxel": 6}
 
 
 @dataclass(frozen=True)
