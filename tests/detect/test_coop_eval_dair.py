@@ -96,7 +96,10 @@ def test_hidden_object_recall_vehicle_only_vs_fused():
     fused.insert(0, vehicle[0])
     h_vehicle = hidden_recall(gt, vehicle)
     h_fused = hidden_recall(gt, fused)
-    assert h_vehicle == {"hidden_gt": 10, "found": 1, "recall": pytest.approx(0.1), "iou_bev": 0.5}
+    # no agent point counts on the GT: the cooperative-set figures are unknown, not 0
+    assert h_vehicle == {"hidden_gt": 10, "found": 1, "recall": pytest.approx(0.1), "iou_bev": 0.5,
+                         "min_points": 5, "observed_gt": None, "observed_found": None,
+                         "observed_recall": None}
     assert h_fused["found"] == 10 and h_fused["recall"] == pytest.approx(1.0)
     r_v, r_f = evaluate_coop(gt, vehicle), evaluate_coop(gt, fused)
     assert r_f.ap["Car"]["3d"]["0.5"] > r_v.ap["Car"]["3d"]["0.5"]

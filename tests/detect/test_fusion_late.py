@@ -50,7 +50,7 @@ def test_confidence_policy():
     assert by_src["roadside"].score == pytest.approx(0.7 * 0.8)        # roadside only, scaled
     # the roadside sensor 20 m away saw nothing at (30, 0): the vehicle's box is scaled down
     out, _ = fuse_boxes(veh, rs, FusionOptions(), roadside_xy=np.array([40.0, 10.0, 5.0]))
-    assert next(b for b in out if b.extra["source"] == "vehicle").score == pytest.approx(0.5 * 0.3)
+    assert next(b for b in out if b.extra["source"] == "vehicle").score == pytest.approx(0.5 * 0.1)
     # beyond the roadside's coverage (70 m) it keeps its score
     out, _ = fuse_boxes(veh, rs, FusionOptions(), roadside_xy=np.array([110.0, 10.0, 5.0]))
     assert next(b for b in out if b.extra["source"] == "vehicle").score == pytest.approx(0.5)
@@ -157,3 +157,101 @@ def test_the_vehicle_itself_in_the_roadside_boxes_is_dropped():
     kept = fuse_sequences([Detections(0, "vehicle", [])], rs, vtraj, np.eye(4),
                           FusionOptions(drop_ego=False))
     assert len(kept.frames[0].roadside_in_vehicle) == 2
+
+
+def _simulated_detections(seed: int = 12, every: int = 2):
+    """The simulator's exact boxes with the error modes the detectors show on the simulated
+    intersection (measured on seeds 0-9): the roadside scores cars it sees in part (occlusion
+    2) low (0.3) and sends a second, flat box (the lower 0.6 m) for vans and trucks; the
+    vehicle's detector boxes a cyclist or pedestrian near it as a car. Returns vehicle-frame GT
+    (with cooperative point counts), vehicle and roadside detection frames and the poses."""
+    from v2imap.detect.coop_eval import attach_cooperative_points
+    from v2imap.sim import build_scenario
+    from v2imap.sim.groundtruth import sensor_truth
+
+    rng = np.random.default_rng(seed)
+    scn = build_scenario(seed, frames=20)
+    st = [int(s) for s in scn.stamps_ns[::every]]
+    T_map_world = invert_T(scn.roadside_T_world_lidar(st[0]))
+    vtraj = Trajectory(scn.stamps_ns, np.stack([T_map_world @ scn.vehicle_T_world_lidar(int(s))
+                                                for s in scn.stamps_ns]))
+    rs_traj = Trajectory(scn.stamps_ns, np.stack([T_map_world @ scn.roadside_T_world_lidar(int(s))
+                                                  for s in scn.stamps_ns]))
+
+    def noisy(b, score):
+        c = b.center_xyz + np.r_[rng.normal(0, 0.08, 2), 0.0]
+        return Box3D(c, b.size_lwh, b.yaw + rng.normal(0, 0.01), b.label, score)
+
+    gts, rgts, vfr, rfr = [], [], [], []
+    for s in st:
+        v = sensor_truth(scn, "vehicle", s).lidar_boxes
+        r = sensor_truth(scn, "roadside", s).lidar_boxes
+        for b in r:                    # the roadside's point count stands in: occlusion 3 -> 0
+            b.extra["num_points"] = 0 if b.occlusion == 3 else 50
+        for b in v:
+            b.extra["num_points"] = 0 if b.occlusion == 3 else 50
+        gts.append(v)
+        rgts.append(r)
+        rs = []
+        for b in r:
+            if b.occlusion == 3:
+                continue
+            rs.append(noisy(b, 0.3 if b.occlusion == 2 else 0.9))
+            if b.label in ("Van", "Truck"):
+                bottom = b.center_xyz[2] - b.size_lwh[2] / 2
+                rs.append(Box3D([*rs[-1].center_xyz[:2], bottom + 0.3], [*b.size_lwh[:2], 0.6],
+                                b.yaw, b.label, 0.5))
+        vs = [noisy(b, 0.9) for b in v if b.occlusion < 3]
+        vs += [Box3D([*b.center_xyz[:2], b.center_xyz[2]], [4.4, 1.8, 1.5], b.yaw, "Car", 0.9)
+               for b in v if b.label in ("Pedestrian", "Cyclist") and b.occlusion < 3
+               and np.linalg.norm(b.center_xyz[:2]) < 30]
+        vfr.append(Detections(s, "vehicle_lidar", vs))
+        rfr.append(Detections(s, "roadside_lidar", rs))
+    return attach_cooperative_points(gts, rgts), vfr, rfr, vtraj, rs_traj
+
+
+def test_fused_ap_above_both_sources_on_a_simulated_case():
+    """The confidence policy puts the fused AP above the vehicle's and the received boxes';
+    without deduplication the roadside's stacked van boxes stay as false positives and
+    without the strong down-weighting of unconfirmed vehicle boxes they outrank the roadside's
+    low-scored cars, and the fused AP falls to or below the received one."""
+    from v2imap.detect.coop_eval import CoopEvalOptions, evaluate_coop
+
+    gt, vfr, rfr, vtraj, rs_traj = _simulated_detections()
+    opts = CoopEvalOptions(max_distance=50.0)
+
+    def ap(frames):
+        return evaluate_coop(gt, frames, opts).ap["Car"]["3d"]["0.5"]
+
+    res = fuse_sequences(vfr, rfr, vtraj, rs_traj, FusionOptions())
+    a_vehicle = ap([d.boxes for d in vfr])
+    a_received = ap([f.roadside_in_vehicle for f in res.frames])
+    a_fused = ap([f.detections.boxes for f in res.frames])
+    # measured: vehicle 68.2, received 84.2, fused 91.0 (its recall ceiling 91.3: cars hidden
+    # from both sensors stay missed)
+    assert a_fused > max(a_vehicle, a_received) + 5.0
+    recall = evaluate_coop(gt, [f.detections.boxes for f in res.frames], opts).curves["Car"]["3d"]["0.5"]["recall"]
+    assert a_fused > 0.99 * 100 * recall.max()
+    no_dedupe = fuse_sequences(vfr, rfr, vtraj, rs_traj, FusionOptions(dedupe_iou=1.0))
+    old_scale = fuse_sequences(vfr, rfr, vtraj, rs_traj, FusionOptions(unconfirmed_vehicle_scale=0.3))
+    assert ap([f.detections.boxes for f in no_dedupe.frames]) < a_fused - 1.0      # 89.3
+    assert ap([f.detections.boxes for f in old_scale.frames]) < a_fused - 0.5      # 90.0
+
+
+def test_pair_prefers_the_received_box_that_agrees_in_height_and_duplicates_are_dropped():
+    van = Box3D([12, 3, -0.5], [5.4, 2.0, 2.2], 0.0, "Van", 0.95)
+    flat = Box3D([12, 3.02, -1.3], [5.4, 2.0, 0.6], 0.0, "Van", 0.5)    # same footprint, 0.6 m
+    good = Box3D([12.05, 3, -0.5], [5.4, 2.0, 2.2], 0.0, "Van", 0.9)
+    pairs = associate([van], [flat, good])
+    assert [(i, j) for i, j, _ in pairs] == [(0, 1)]
+    out, matched = fuse_boxes([van], [flat, good])
+    assert matched == 1 and len(out) == 1                     # the flat box is a duplicate
+    assert out[0].size_lwh[2] == pytest.approx(2.2) and out[0].extra["source"] == "both"
+    kept, _ = fuse_boxes([van], [flat, good], FusionOptions(dedupe_iou=1.0))
+    assert len(kept) == 2
+    # dedupe stays within a super-class: a pedestrian beside a car is not a duplicate of it
+    ped = Box3D([12, 3, -0.6], [0.6, 0.6, 1.7], 0.0, "Pedestrian", 0.8)
+    out, _ = fuse_boxes([van], [good, ped])
+    assert sorted(b.label for b in out) == ["Pedestrian", "Van"]
+    with pytest.raises(UsageError, match=r"dedupe IoU must be in \(0, 1\]"):
+        FusionOptions(dedupe_iou=0.0)

@@ -31,10 +31,18 @@ __all__ = ["command"]
                                       "z -3..1 m) or everywhere (360-degree sensors).")
 @click.option("--max-distance", type=float, default=None, metavar="M",
               help="dair: also drop boxes farther than M metres (BEV) from the sensor.")
+@click.option("--roadside-gt", type=click.Path(), default=None,
+              help="dair: the roadside's simulator ground truth (ground_truth/roadside_lidar, "
+                   "with boxes.csv); with it the hidden-object recall is also given for the "
+                   "cooperative set: hidden objects some agent sees with --hidden-min-points.")
+@click.option("--hidden-min-points", type=int, default=5, show_default=True, metavar="N",
+              help="dair: LiDAR points an agent needs on a hidden object for it to count in the "
+                   "cooperative set (TUMTraf's object_min_points).")
 @force_option
 def command(gt: str, pred: str, metric: str, classes: tuple[str, ...], output: str | None,
             plots: str | None, missing_pred: str, baseline: str | None, roadside: str | None,
-            range_filter: str, max_distance: float | None, force: bool) -> None:
+            range_filter: str, max_distance: float | None, roadside_gt: str | None,
+            hidden_min_points: int, force: bool) -> None:
     """Evaluate the detections in PRED against the ground truth in GT (folders of KITTI
     label files, one per frame; the GT frame list drives the evaluation)."""
     from ..detect.evaluation import EvaluateConfig, run_evaluate
@@ -44,7 +52,8 @@ def command(gt: str, pred: str, metric: str, classes: tuple[str, ...], output: s
     config = EvaluateConfig(gt=gt, pred=pred, metric=metric, classes=names, output=output,
                             plots=plots, missing_pred=missing_pred, baseline=baseline,
                             roadside=roadside, range_filter=range_filter,
-                            max_distance=max_distance, force=force)
+                            max_distance=max_distance, roadside_gt=roadside_gt,
+                            hidden_min_points=hidden_min_points, force=force)
     outcome = run_evaluate(config)
     title = ("KITTI AP (percent; GT = counted objects per difficulty)" if metric == "kitti"
              else "DAIR-V2X cooperative AP (percent, vehicle frame)")

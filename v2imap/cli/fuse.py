@@ -21,14 +21,17 @@ __all__ = ["command"]
               help="Association: Hungarian on BEV IoU or on centre distance.")
 @click.option("--min-iou", type=float, default=0.1, show_default=True)
 @click.option("--max-distance", type=float, default=3.0, show_default=True, help="metres, --match distance.")
-@click.option("--geometry", type=click.Choice(["roadside", "max", "weighted", "vehicle"]),
+@click.option("--geometry", type=click.Choice(["roadside", "points", "max", "weighted", "vehicle"]),
               default="roadside", show_default=True,
-              help="Box of a matched pair: the roadside's, the higher-scored one, the "
-                   "score-weighted mean, or the vehicle's.")
+              help="Box of a matched pair: the roadside's, the one with more LiDAR points, the "
+                   "higher-scored one, the score-weighted mean, or the vehicle's.")
 @click.option("--roadside-coverage", type=float, default=70.0, show_default=True, metavar="M",
               help="Vehicle-only boxes within M metres of the roadside sensor, which did not "
                    "report them, get --unconfirmed-scale (0 disables).")
-@click.option("--unconfirmed-scale", type=float, default=0.3, show_default=True)
+@click.option("--unconfirmed-scale", type=float, default=0.1, show_default=True)
+@click.option("--dedupe-iou", type=float, default=0.5, show_default=True, metavar="IOU",
+              help="Fused boxes of one super-class overlapping a higher-scored one by this BEV "
+                   "IoU are dropped as duplicates (1 keeps all).")
 @click.option("--roadside-only-scale", type=float, default=0.8, show_default=True,
               help="Score factor of roadside boxes the vehicle did not see itself.")
 @click.option("--pairing", type=click.Choice(["latest", "nearest"]), default="latest", show_default=True,
@@ -41,7 +44,7 @@ __all__ = ["command"]
 @force_option
 def command(vehicle: str, roadside: str, vehicle_poses: str, roadside_pose: str | None, match: str,
             min_iou: float, max_distance: float, geometry: str, roadside_coverage: float,
-            unconfirmed_scale: float, roadside_only_scale: float,
+            unconfirmed_scale: float, dedupe_iou: float, roadside_only_scale: float,
             pairing: str, max_gap_ms: float, no_compensation: bool, nearest_pose: bool,
             output: str, force: bool) -> None:
     """Bring roadside boxes into the vehicle frame at each vehicle stamp and fuse them with
@@ -53,7 +56,7 @@ def command(vehicle: str, roadside: str, vehicle_poses: str, roadside_pose: str 
                         roadside_pose=roadside_pose, output=output, match=match, min_iou=min_iou,
                         max_distance=max_distance, geometry=geometry,
                         roadside_coverage_m=roadside_coverage,
-                        unconfirmed_vehicle_scale=unconfirmed_scale,
+                        unconfirmed_vehicle_scale=unconfirmed_scale, dedupe_iou=dedupe_iou,
                         roadside_only_scale=roadside_only_scale, pairing=pairing,
                         max_stamp_gap_ms=max_gap_ms, interpolate_pose=not nearest_pose,
                         latency_compensation=not no_compensation, force=force)

@@ -21,7 +21,20 @@ Semantics (restated from DAIR-V2X ``v2x/eval.py``, see
 
 Mission figure: **hidden-object recall** — the fraction of GT objects the vehicle's own sensor
 could not see (``occlusion == 3`` in the vehicle-frame GT) that a prediction set matches
-(BEV IoU >= ``hidden_iou``, greedy as above), reported for vehicle-only and fused sets.
+(BEV IoU >= ``hidden_iou``, greedy as above), reported for vehicle-only and fused sets, and
+always in two counts:
+
+* **all hidden** objects (``hidden_gt`` / ``found`` / ``recall``), and
+* the **cooperative set** (``observed_gt`` / ``observed_found`` / ``observed_recall``): the
+  hidden objects that at least one agent observes with ``hidden_min_points`` (5) LiDAR points
+  or more. This is the counting rule of cooperative benchmarks: TUMTraf's evaluation drops
+  objects with fewer than ``object_min_points = 5`` points (the rule the roadside AP here uses
+  too), and DAIR-V2X's cooperative labels exist only for objects annotated from some agent's
+  data. An object hidden from every agent (behind a truck for the roadside as well) is
+  outside what any fusion can find. The count per object is ``extra["coop_points"]`` of the
+  vehicle-frame GT box: the most points any agent's sensor got on it in that frame
+  (:func:`attach_cooperative_points` fills it from the agents' GT by track id). Without it
+  the cooperative figures are ``None``.
 """
 
 from __future__ import annotations
@@ -41,6 +54,7 @@ __all__ = [
     "average_precision_voc",
     "ap_r40",
     "hidden_recall",
+    "attach_cooperative_points",
     "transmission_bytes",
     "BYTES_PER_BOX",
 ]
@@ -68,6 +82,8 @@ class CoopEvalOptions:
     band_iou: float = 0.5
     hidden_iou: float = 0.5
     hidden_min_score: float = 0.0
+    hidden_min_points: int = 5           # cooperative set: hidden GT some agent sees with >= this
+                                         # many LiDAR points (TUMTraf object_min_points)
     max_distance: float | None = None    # also drop boxes farther than this (BEV, from the origin)
     ignore_occluded: bool = False        # GT with occlusion 3 neither count nor make a match a FP
 
@@ -86,7 +102,8 @@ class CoopEvalResult:
     ap_by_distance: dict
     num_gt: dict
     num_pred: dict
-    hidden: dict                       # cls -> {"hidden_gt", "found", "recall"}
+    hidden: dict                       # cls -> {"hidden_gt", "found", "recall", "min_points",
+                                       #  "observed_gt", "observed_found", "observed_recall"}
     curves: dict                       # cls -> kind -> iou -> {"precision", "recall"}
     frames: int
     transmission_bytes: float | None = None
@@ -162,9 +179,14 @@ def _match(iou: np.ndarray, pred_scores: np.ndarray, thr: float) -> tuple[np.nda
     return used, gt_hit
 
 
-def _frame_arrays(boxes: list[Box3D], cls: str, options: CoopEvalOptions
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Boxes (K,7), scores (K,) and occlusion levels (K,) of one class inside the range."""
+def _coop_points(boxes: list[Box3D]) -> np.ndarray:
+    """``extra["coop_points"]`` of each box, -1 where it is not known."""
+    return np.array([int(b.extra.get("coop_points", -1)) for b in boxes], dtype=np.int64)
+
+
+def _frame_arrays(boxes: list[Box3D], cls: str, options: CoopEvalOptions, *, with_points: bool = False):
+    """Boxes (K,7), scores (K,) and occlusion levels (K,) of one class inside the range (and
+    with ``with_points`` the cooperative point counts (K,), -1 unknown)."""
     sel = [b for b in boxes if superclass(b.label) == cls]
     arr = boxes_to_array(sel)
     keep = _in_range(arr, options.range_xyz)
@@ -172,6 +194,8 @@ def _frame_arrays(boxes: list[Box3D], cls: str, options: CoopEvalOptions
         keep &= np.hypot(arr[:, 0], arr[:, 1]) <= options.max_distance
     scores = np.array([b.score for b in sel], dtype=float)
     occl = np.array([b.occlusion for b in sel], dtype=int)
+    if with_points:
+        return arr[keep], scores[keep], occl[keep], _coop_points(sel)[keep]
     return arr[keep], scores[keep], occl[keep]
 
 
@@ -219,8 +243,10 @@ def evaluate_coop(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]],
         n_pred_total = 0
         hid_total = 0
         hid_found = 0
+        obs_total = obs_found = 0
+        obs_known = True                 # every hidden GT box carries its cooperative count
         for gt_boxes, pred_boxes in zip(gt_frames, pred_frames, strict=True):
-            g_all, _, occl = _frame_arrays(gt_boxes, cls, options)
+            g_all, _, occl, coop = _frame_arrays(gt_boxes, cls, options, with_points=True)
             p, s, _ = _frame_arrays(pred_boxes, cls, options)
             ign = (occl == 3) if options.ignore_occluded else np.zeros(len(g_all), dtype=bool)
             g, g_ign = g_all[~ign], g_all[ign]
@@ -252,6 +278,13 @@ def evaluate_coop(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]],
                 _, hit = _match(hid, s[pm], options.hidden_iou)
                 hid_total += int(hm.sum())
                 hid_found += int(hit.sum())
+                # the cooperative set: hidden objects some agent observes with enough points
+                # (a match is made among all hidden GT, then counted on the subset)
+                ch = coop[hm]
+                obs_known &= bool(np.all(ch >= 0))
+                om = ch >= options.hidden_min_points
+                obs_total += int(om.sum())
+                obs_found += int((hit & om).sum())
         ap[cls] = {"3d": {}, "bev": {}}
         r40[cls] = {"3d": {}, "bev": {}}
         curves[cls] = {"3d": {}, "bev": {}}
@@ -271,9 +304,13 @@ def evaluate_coop(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]],
             ap_band[cls].setdefault(name, {"num_gt": cnt[0]})[kind] = a if cnt[0] else None
         num_gt[cls] = n_gt_total
         num_pred[cls] = n_pred_total
+        known = obs_known and hid_total > 0
         hidden[cls] = {"hidden_gt": hid_total, "found": hid_found,
                        "recall": (hid_found / hid_total) if hid_total else None,
-                       "iou_bev": options.hidden_iou}
+                       "iou_bev": options.hidden_iou, "min_points": options.hidden_min_points,
+                       "observed_gt": obs_total if known else None,
+                       "observed_found": obs_found if known else None,
+                       "observed_recall": (obs_found / obs_total) if known and obs_total else None}
     ab = transmission_bytes(roadside_boxes_per_frame) if roadside_boxes_per_frame is not None else None
     return CoopEvalResult(ap=ap, ap_r40=r40, ap_by_distance=ap_band, num_gt=num_gt, num_pred=num_pred,
                           hidden=hidden, curves=curves, frames=len(gt_frames),
@@ -282,8 +319,39 @@ def evaluate_coop(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]],
 
 def hidden_recall(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]], *,
                   cls: str = "Car", iou: float = 0.5, min_score: float = 0.0,
-                  range_xyz=None) -> dict:
-    """Recall of the GT objects with ``occlusion == 3`` (hidden from the vehicle)."""
+                  range_xyz=None, min_points: int = 5) -> dict:
+    """Recall of the GT objects with ``occlusion == 3`` (hidden from the vehicle): all of them,
+    and the cooperative set (some agent sees them with ``min_points`` LiDAR points or more)."""
     opts = CoopEvalOptions(classes=(cls,), range_xyz=range_xyz, hidden_iou=iou,
-                           hidden_min_score=min_score)
+                           hidden_min_score=min_score, hidden_min_points=min_points)
     return evaluate_coop(gt_frames, pred_frames, opts).hidden[cls]
+
+
+def _tracked(b: Box3D) -> bool:
+    return b.track_id is not None and int(b.track_id) >= 0
+
+
+def attach_cooperative_points(gt_frames: list[list[Box3D]], *agents: list[list[Box3D]],
+                              key: str = "num_points") -> list[list[Box3D]]:
+    """Copies of the vehicle-frame GT with ``extra["coop_points"]``: the most LiDAR points any
+    agent got on the object in that frame — the box's own ``extra[key]`` (the vehicle's count)
+    and that of the box with the same ``track_id`` in each other agent's GT of the same frame
+    (``agents``: one list of frames per agent, aligned with ``gt_frames``; their boxes carry
+    ``track_id`` and ``extra[key]``). A GT box without a track id (-1) keeps its own count."""
+    from dataclasses import replace
+
+    for a in agents:
+        if len(a) != len(gt_frames):
+            raise ValueError(f"{len(gt_frames)} GT frames but an agent has {len(a)}")
+    out = []
+    for k, boxes in enumerate(gt_frames):
+        seen = [{b.track_id: int(b.extra.get(key, 0) or 0) for b in a[k] if _tracked(b)}
+                for a in agents]
+        frame = []
+        for b in boxes:
+            n = int(b.extra.get(key, 0) or 0)
+            if _tracked(b):
+                n = max([n, *(s.get(b.track_id, 0) for s in seen)])
+            frame.append(replace(b, extra={**b.extra, "coop_points": n}))
+        out.append(frame)
+    return out

@@ -14,7 +14,12 @@ Metrics (DAIR-V2X rules of v2imap.detect.coop_eval, class Car):
 * ``vehicle_ap3d`` / ``fused_ap3d`` (/ ``roadside_rx_ap3d``) — 3D AP (VOC, IoU 0.5) in the
   vehicle frame over every car within ``VEHICLE_RANGE_M``, hidden ones included;
 * ``vehicle_hidden_recall`` / ``fused_hidden_recall`` — recall of the cars the vehicle's own
-  LiDAR could not see (occlusion 3 from the vehicle), BEV IoU >= 0.5;
+  LiDAR could not see (occlusion 3 from the vehicle), BEV IoU >= 0.5, all of them
+  (``hidden_cars``);
+* ``vehicle_hidden_recall_coop`` / ``fused_hidden_recall_coop`` — the same over the
+  cooperative set (``hidden_cars_coop``): hidden cars that some agent's LiDAR sees with
+  >= 5 points (the simulator's ``boxes.csv`` point counts of both sensors; TUMTraf's
+  ``object_min_points``), the ones a fusion can find at all;
 * ``tx_bytes_per_frame`` — what the roadside sends, DAIR-V2X counting (72 bytes per box).
 """
 
@@ -165,6 +170,11 @@ def run(ctx: DemoContext) -> StageResult:
     fused_frames = [fused_by_name[n].boxes if n in fused_by_name else [] for n in names]
     veh_frames = [f.boxes for f in vehicle.frames]
     gt_v = _gt_frames(gt_root, "vehicle", names)
+    tables = [gt_root / f"{s}_lidar" / "boxes.csv" for s in ("vehicle", "roadside")]
+    if all(t.is_file() for t in tables):
+        from .coop_truth import cooperative_gt, read_truth_table
+
+        gt_v = cooperative_gt(gt_v, names, read_truth_table(tables[0]), [read_truth_table(tables[1])])
     v_opts = CoopEvalOptions(classes=("Car",), range_xyz=None, max_distance=VEHICLE_RANGE_M)
 
     tx = None
@@ -200,6 +210,11 @@ def run(ctx: DemoContext) -> StageResult:
     if hv["hidden_gt"]:
         metrics["vehicle_hidden_recall"] = round(hv["recall"], 3)
         metrics["fused_hidden_recall"] = round(hf["recall"], 3)
+    if hv.get("observed_gt") is not None:
+        metrics["hidden_cars_coop"] = hv["observed_gt"]
+        if hv["observed_gt"]:
+            metrics["vehicle_hidden_recall_coop"] = round(hv["observed_recall"], 3)
+            metrics["fused_hidden_recall_coop"] = round(hf["observed_recall"], 3)
     if tx is not None:
         metrics["tx_bytes_per_frame"] = round(v_res.transmission_bytes or 0.0, 1)
 
@@ -226,5 +241,9 @@ def run(ctx: DemoContext) -> StageResult:
     if "roadside_ap3d_r40_50m" in metrics:
         goals.append(f"roadside AP {'>=' if metrics['roadside_ap3d_r40_50m'] >= 90 else '<'} 90")
     if hv["hidden_gt"]:
-        goals.append(f"hidden recall vehicle {100 * hv['recall']:.0f}% -> fused {100 * hf['recall']:.0f}%")
+        goals.append(f"hidden recall vehicle {100 * hv['recall']:.0f}% -> fused {100 * hf['recall']:.0f}% "
+                     f"(all {hv['hidden_gt']})")
+    if hv.get("observed_gt"):
+        goals.append(f"seen by an agent (>= {hv['min_points']} pts, {hv['observed_gt']}): vehicle "
+                     f"{100 * hv['observed_recall']:.0f}% -> fused {100 * hf['observed_recall']:.0f}%")
     return StageResult("evaluate", metrics=metrics, pictures=pictures, note="; ".join(goals))

@@ -55,8 +55,16 @@ def coop_table_rows(result: CoopEvalResult) -> list[list[object]]:
                          v["num_gt"], ""])
         h = result.hidden[cls]
         if h["hidden_gt"]:
-            rows.append([cls, "hidden recall %", f"BEV {h['iou_bev']:g}", round(100 * h["recall"], 1), "",
-                         h["hidden_gt"], f"{h['found']} found"])
+            # both counts, always: every hidden object, and the cooperative set (some agent
+            # sees it with >= min_points LiDAR points; "-" when the point counts are not known)
+            rows.append([cls, "hidden recall % all", f"BEV {h['iou_bev']:g}",
+                         round(100 * h["recall"], 1), "", h["hidden_gt"], f"{h['found']} found"])
+            obs = h.get("observed_gt")
+            rows.append([cls, f"hidden recall % >={h.get('min_points', 5)}pts",
+                         f"BEV {h['iou_bev']:g}",
+                         "-" if h.get("observed_recall") is None else round(100 * h["observed_recall"], 1),
+                         "", "-" if obs is None else obs,
+                         "no counts" if obs is None else f"{h['observed_found']} found"])
     return rows
 
 

@@ -31,6 +31,10 @@ class EvaluateConfig:
     range_filter: str = "dair"                # dair: "dair" (x 0..100, |y| <= 39.68, z -3..1) | "all"
     max_distance: float | None = None         # dair: also drop boxes farther than this (m)
     force: bool = False
+    roadside_gt: str | None = None            # dair: the roadside's simulator GT folder (boxes.csv):
+                                              # per-object point counts for the cooperative set
+    hidden_min_points: int = 5                # dair: cooperative set = hidden GT some agent sees
+                                              # with >= this many LiDAR points
 
 
 @dataclass
@@ -193,9 +197,20 @@ def _dair(config: EvaluateConfig, gt_dir: Path, pred_dir: Path, frame_ids: list[
         raise UsageError(f"--range must be dair or all, not {config.range_filter!r}")
     if config.max_distance is not None and config.max_distance <= 0:
         raise UsageError(f"--max-distance must be positive, got {config.max_distance:g}")
+    if config.hidden_min_points < 0:
+        raise UsageError(f"--hidden-min-points must be 0 or more, got {config.hidden_min_points}")
     options = CoopEvalOptions(classes=classes, max_distance=config.max_distance,
+                              hidden_min_points=config.hidden_min_points,
                               **({"range_xyz": None} if config.range_filter == "all" else {}))
     gt = read_boxes_folder(gt_dir, frame_ids)
+    if config.roadside_gt:
+        from .coop_truth import cooperative_gt, find_truth_table, read_truth_table
+
+        if not Path(config.roadside_gt).is_dir():
+            raise InputError(f"--roadside-gt {config.roadside_gt} is not a folder: give the roadside's "
+                             "simulator ground truth (ground_truth/roadside_lidar)")
+        gt = cooperative_gt(gt, frame_ids, read_truth_table(find_truth_table(gt_dir)),
+                            [read_truth_table(find_truth_table(config.roadside_gt))])
     pred = read_boxes_folder(pred_dir, frame_ids, missing=config.missing_pred)
     roadside_counts = None
     if config.roadside:

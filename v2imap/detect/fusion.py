@@ -11,27 +11,42 @@ Chain per vehicle frame at stamp ``t_v``:
    its own frames (Hungarian on centre distance in the map frame, constant velocity);
 3. into the vehicle frame with the inverse of the vehicle's pose at ``t_v``
    (``T_map_vehicle`` interpolated from the localizer's trajectory, or the nearest pose);
-4. association with the vehicle's boxes: Hungarian assignment on BEV IoU (``match="iou"``)
-   or on centre distance (``match="distance"``), only within one super-class
-   (vehicle = Car/Van/Truck/Bus, Pedestrian, Cyclist);
+4. association with the vehicle's boxes: Hungarian assignment on BEV IoU (``match="iou"``:
+   pairs gated at ``min_iou`` BEV IoU and ranked by BEV + 3D IoU, so that of two received
+   boxes with one footprint — the roadside detector's stacked second box of a van, its lower
+   0.6 m — the one that also agrees in height is the partner) or on centre distance
+   (``match="distance"``), only within one super-class (vehicle = Car/Van/Truck/Bus,
+   Pedestrian, Cyclist);
 5. the **confidence policy** (``FusionOptions``):
    * matched pair: both sensors saw the object; the fused score is the probabilistic OR
      ``1 - (1 - s_v)(1 - s_r)`` (two independent detections agreeing are more likely right
-     than either); the geometry is the roadside box (``geometry="roadside"``, the default:
-     the mast-mounted sensor sees whole vehicles from above, the vehicle mostly one face;
-     measured +8 AP over ``"max"``), or the higher-scored box (``"max"``, DAIR's "max"
+     than either, so a pair outranks either single box); the geometry is the roadside box
+     (``geometry="roadside"``, the default: the mast-mounted sensor sees whole vehicles from
+     above, the vehicle mostly one face; measured +3.6 / +5.9 AP over ``"max"`` on seeds
+     0-4 / 7-9), the box with more LiDAR points (``"points"``: the better-observed one;
+     measured -0.35 AP against ``"roadside"`` on seeds 0-4, equal on 7-9: near the vehicle
+     its many points lie on one face), the higher-scored box (``"max"``, DAIR's "max"
      trust), the score-weighted mean (``"weighted"``), or the vehicle's (``"vehicle"``,
      DAIR's "main"); the label of the higher-scored box;
-   * vehicle-only box: kept with its own score, times ``unconfirmed_vehicle_scale`` (0.3)
+   * vehicle-only box: kept with its own score, times ``unconfirmed_vehicle_scale`` (0.1)
      when it lies within ``roadside_coverage_m`` (70 m; the roadside detector reaches 80 m)
      of the roadside sensor, which looks at that place from above and reported nothing
-     there (measured on seeds 0-4: 0.5 / 50 m left the fused AP 0.4 below the roadside's);
+     there. The factor is the roadside's miss rate of such objects: of the cars the vehicle
+     detected (3D IoU >= 0.5) the roadside missed 1 of 318 (seeds 0-4) and 0 of 204 (7-9),
+     and none of the 31 vehicle-only boxes within its coverage was a car (static roadside
+     structure, which the vehicle's detector does not subtract, and a cyclist it took for a
+     car); 0.1 ranks them below the received boxes of cars hidden from the vehicle
+     (roadside scores 0.15-0.4), which 0.3 did not;
    * a received box that holds the vehicle's own sensor is the vehicle itself (the roadside
      sees it too) and is dropped (``drop_ego``);
    * roadside-only box: kept with ``score × roadside_only_scale`` (DAIR-V2X uses 0.4;
      we default to 0.8 because a roadside box survived a map-based detector and a pose
      chain the localizer validated), but dropped when its centre is farther than
-     ``max_roadside_range`` from the vehicle.
+     ``max_roadside_range`` from the vehicle;
+   * one object, one box: a fused box overlapping a higher-scored fused box of its
+     super-class by ``dedupe_iou`` (0.5) BEV IoU or more is dropped (greedy NMS, as
+     OpenCOOD's late fusion does): the roadside's duplicate boxes of one vehicle become a
+     single box in the fused list.
 6. **bytes sent**: what the roadside transmits per frame, counted as DAIR-V2X does (8 bytes
    per number; a box is 7 numbers, plus score and label, plus 2 velocity numbers when the
    roadside sends velocities for compensation) plus the 8-byte stamp.
@@ -56,6 +71,8 @@ __all__ = [
     "superclass",
     "associate",
     "fuse_boxes",
+    "dedupe",
+    "GEOMETRIES",
     "track_velocities",
     "roadside_to_vehicle",
     "bytes_sent",
@@ -69,6 +86,13 @@ SUPERCLASS = {"Car": "vehicle", "Van": "vehicle", "Truck": "vehicle", "Bus": "ve
 
 def superclass(label: str) -> str:
     return SUPERCLASS.get(label, label.lower())
+
+
+GEOMETRIES = ("roadside", "points", "max", "weighted", "vehicle")
+
+
+def _points(b: Box3D) -> int:
+    return int(b.extra.get("num_points", 0) or 0)
 
 
 @dataclass(frozen=True)
@@ -87,16 +111,19 @@ class FusionOptions:
     track_max_distance: float = 3.0       # metres between frames for the velocity tracker
     max_speed: float = 25.0               # m/s; faster track steps are association errors
     roadside_coverage_m: float = 70.0     # vehicle-only boxes this close to the roadside sensor
-    unconfirmed_vehicle_scale: float = 0.3  # (which did not report them) get score x this
+    unconfirmed_vehicle_scale: float = 0.1  # (which did not report them) get score x this
+    dedupe_iou: float = 0.5               # fused boxes of one super-class overlapping a higher-
+                                          # scored one by this BEV IoU are dropped (1: keep all)
     drop_ego: bool = True                 # a received box holding the vehicle's own sensor is
     ego_margin_m: float = 0.5             # the vehicle itself (the roadside sees it too)
 
     def __post_init__(self) -> None:
         if self.match not in ("iou", "distance"):
             raise UsageError(f"match must be 'iou' or 'distance', not {self.match!r}")
-        if self.geometry not in ("weighted", "vehicle", "max", "roadside"):
-            raise UsageError("geometry must be 'max', 'weighted', 'vehicle' or 'roadside', "
-                             f"not {self.geometry!r}")
+        if self.geometry not in GEOMETRIES:
+            raise UsageError(f"geometry must be one of {', '.join(GEOMETRIES)}, not {self.geometry!r}")
+        if not (0.0 < self.dedupe_iou <= 1.0):
+            raise UsageError(f"dedupe IoU must be in (0, 1] (1 keeps every box), not {self.dedupe_iou:g}")
         if self.pairing not in ("latest", "nearest"):
             raise UsageError(f"pairing must be 'latest' or 'nearest', not {self.pairing!r}")
 
@@ -138,7 +165,12 @@ def associate(boxes_a: list[Box3D], boxes_b: list[Box3D], options: FusionOptions
     if options.match == "iou":
         aff = _bev_iou(A, B)
         valid = same & (aff >= options.min_iou)
-        cost = np.where(valid, 1.0 - aff, 1e6)
+        # gate on BEV IoU, rank by BEV + 3D IoU: of two received boxes with one footprint (a
+        # sensor's stacked duplicate, e.g. a vehicle's lower half) the one that agrees in
+        # height too is the partner
+        from .iou import iou_3d
+
+        cost = np.where(valid, 2.0 - aff - np.asarray(iou_3d(A, B), dtype=np.float64), 1e6)
     else:
         aff = np.linalg.norm(A[:, None, :2] - B[None, :, :2], axis=2)
         valid = same & (aff <= options.max_distance)
@@ -156,6 +188,10 @@ def _merge_pair(v: Box3D, r: Box3D, options: FusionOptions) -> Box3D:
         centre, size, yaw = best.center_xyz, best.size_lwh, best.yaw
     elif options.geometry == "roadside":
         centre, size, yaw = r.center_xyz, r.size_lwh, r.yaw
+    elif options.geometry == "points":
+        # the better-observed box: more LiDAR points on the object
+        src = v if _points(v) > _points(r) else r
+        centre, size, yaw = src.center_xyz, src.size_lwh, src.yaw
     else:
         wv, wr = max(v.score, 1e-6), max(r.score, 1e-6)
         centre = (wv * v.center_xyz + wr * r.center_xyz) / (wv + wr)
@@ -164,7 +200,8 @@ def _merge_pair(v: Box3D, r: Box3D, options: FusionOptions) -> Box3D:
     return replace(v, center_xyz=np.asarray(centre), size_lwh=np.asarray(size), yaw=float(yaw),
                    label=best.label, score=float(score),
                    extra={**v.extra, "source": "both", "roadside_score": r.score,
-                          "vehicle_score": v.score})
+                          "vehicle_score": v.score, "roadside_points": _points(r),
+                          "vehicle_points": _points(v)})
 
 
 def fuse_boxes(vehicle: list[Box3D], roadside: list[Box3D],
@@ -193,7 +230,24 @@ def fuse_boxes(vehicle: list[Box3D], roadside: list[Box3D],
             continue
         out.append(replace(b, score=float(b.score * options.roadside_only_scale),
                            extra={**b.extra, "source": "roadside"}))
+    if options.dedupe_iou < 1.0:
+        out = dedupe(out, options.dedupe_iou)
     return out, len(pairs)
+
+
+def dedupe(boxes: list[Box3D], min_iou: float) -> list[Box3D]:
+    """Greedy BEV non-maximum suppression within a super-class: a box whose footprint overlaps
+    a higher-scored kept box by ``min_iou`` or more is a second box of the same object."""
+    if len(boxes) < 2:
+        return list(boxes)
+    order = sorted(range(len(boxes)), key=lambda k: -boxes[k].score)
+    iou = _bev_iou(boxes_to_array(boxes), boxes_to_array(boxes))
+    cls = [superclass(b.label) for b in boxes]
+    kept: list[int] = []
+    for k in order:
+        if all(cls[k] != cls[m] or iou[k, m] < min_iou for m in kept):
+            kept.append(k)
+    return [boxes[k] for k in sorted(kept)]
 
 
 # ----------------------------------------------------------------------------- latency compensation

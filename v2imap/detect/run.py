@@ -327,7 +327,8 @@ class FuseConfig:
     max_distance: float = 3.0
     geometry: str = "roadside"
     roadside_coverage_m: float = 70.0
-    unconfirmed_vehicle_scale: float = 0.3
+    unconfirmed_vehicle_scale: float = 0.1
+    dedupe_iou: float = 0.5
     roadside_only_scale: float = 0.8
     pairing: str = "latest"
     max_stamp_gap_ms: float = 300.0
@@ -388,6 +389,7 @@ def run_fuse(config: FuseConfig) -> FuseOutcome:
                             roadside_only_scale=config.roadside_only_scale, pairing=config.pairing,
                             roadside_coverage_m=config.roadside_coverage_m,
                             unconfirmed_vehicle_scale=config.unconfirmed_vehicle_scale,
+                            dedupe_iou=config.dedupe_iou,
                             max_stamp_gap_ns=int(config.max_stamp_gap_ms * 1e6),
                             interpolate_pose=config.interpolate_pose,
                             latency_compensation=config.latency_compensation)
