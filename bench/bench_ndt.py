@@ -2,6 +2,7 @@
 """NDT engine benchmark on the real HDL-32 pair, beside the registration anchors.
 
     .venv/bin/python bench/bench_ndt.py [--rounds 3] [--repeats 10] [--quick]
+        [--sim-seeds 0,1,2,3,4] [--sim-frames 10] [--sim-only | --no-sim]
 
 Same data and settings as ``../shared/anchors/registration`` (REFERENCE.md): voxel 0.1 m on
 both clouds, NDT resolution 1.0 m, identity start, then the perturbed starts p1 (+1 m, +0.5 m,
@@ -20,6 +21,15 @@ Timings: ``median ms`` is the alignment call with the target structure prebuilt 
 with its coarse levels; small_gicp's KD-tree/covariances/voxel map), median over repeats,
 then median over rounds; ``x GICP`` is the median over rounds of the same-round ratio to
 small_gicp GICP single-threaded. The machine is shared and noisy: trust ratios, not ms.
+
+Simulated pairs (``sim_pairs_table``; the issue's goal 5 mm / 0.02°): per seed of the
+synthetic intersection (``v2imap.sim``) and frame f of 10 Hz sweeps, voxel 0.1 m, start
+(+0.5 m, +0.3 m, +0.05 rad yaw) off the exact truth; default options on a target map built
+with its viewpoint (the scan's sensor origin, as ``v2imap register`` does), without it (line
+rule only), and PCL's model (``line_ratio=0``): VR = the vehicle's VLP-16 sweep (static, ego excluded) to the roadside
+HDL-32E sweep of the same stamp; RR = roadside sweep f to sweep f+5 (0.5 s later: pole sway,
+moving traffic); VV = vehicle sweep f to sweep f+3 (2.8 m further on). Frames wrap modulo the
+frame count.
 """
 
 from __future__ import annotations
@@ -294,6 +304,69 @@ def extra_engine(argv: list[str]) -> int:
     return 0
 
 
+def _sim_pairs(seed: int, frames: int):
+    """(kind, frame, source, target, T_target_source) of one seed's VR, RR and VV pairs."""
+    from v2imap.filters import voxel_grid
+    from v2imap.sim import HDL32E, VLP16, build_scenario, simulate_scan
+
+    scn = build_scenario(seed=seed, frames=frames)
+    rng = np.random.default_rng(seed)
+    rs, vs = [], []
+    for f in range(frames):
+        st = int(scn.stamps_ns[f])
+        T_rs, T_v = scn.roadside_T_world_lidar(st), scn.vehicle_T_world_lidar(st)
+        a = simulate_scan(scn.scene_at(st), T_rs, HDL32E, rng, stamp_ns=st)
+        b = simulate_scan(scn.scene_at(st, exclude_track_ids=(0,)), T_v, VLP16, rng, stamp_ns=st)
+        rs.append((voxel_grid(a, 0.1).points_xyz, T_rs))
+        vs.append((voxel_grid(b, 0.1).points_xyz, T_v))
+    out = []
+    for f in range(frames):
+        for kind, (src, Ts), (tgt, Tt) in (("VR", vs[f], rs[f]), ("RR", rs[f], rs[(f + 5) % frames]),
+                                           ("VV", vs[f], vs[(f + 3) % frames])):
+            out.append((kind, f, src, tgt, invert_T(Tt) @ Ts))
+    return out
+
+
+def sim_pairs_table(seeds: list[int], frames: int) -> None:
+    """Print the simulated-pairs accuracy table (module docstring): per pair kind and seed,
+    max / median translation and rotation error over the frames and how many meet the goal."""
+    # (name, options, build the target map with its viewpoint, the scan's sensor origin)
+    models = (("default, map with viewpoint", NdtOptions(num_threads=1), True),
+              ("default, no viewpoint (line rule only)", NdtOptions(num_threads=1), False),
+              ("PCL model (line_ratio=0)", NdtOptions(line_ratio=0.0, num_threads=1), False))
+    P = T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05)
+    rows: dict[tuple[str, str, int], list] = {}
+    for seed in seeds:
+        for kind, _f, src, tgt, T_true in _sim_pairs(seed, frames):
+            maps = {False: NdtMap.build(tgt, 1.0), True: NdtMap.build(tgt, 1.0, viewpoint=(0, 0, 0))}
+            for name, opts, vp in models:
+                r = ndt_align(src, maps[vp], init_T_target_source=P @ T_true, options=opts)
+                rows.setdefault((kind, name, seed), []).append((*delta(T_true, r.T_target_source),
+                                                                 r.converged))
+        print(f"simulated pairs: seed {seed} done", file=sys.stderr)
+    print()
+    print(f"Simulated pairs (seeds {','.join(map(str, seeds))} x {frames} frames; goal 5 mm / "
+          f"0.02°): error of the result vs the exact truth")
+    print("| pair | model | seed | max mm | median mm | max ° | median ° | within goal | flagged converged |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for kind in ("VR", "RR", "VV"):
+        for name, _, _ in models:
+            alls = []
+            for seed in seeds:
+                e = rows[(kind, name, seed)]
+                alls += e
+                a = np.array([x[:2] for x in e])
+                ok = int(np.sum((a[:, 0] <= 0.005) & (a[:, 1] <= 0.02)))
+                print(f"| {kind} | {name} | {seed} | {a[:, 0].max() * 1e3:.1f} | "
+                      f"{np.median(a[:, 0]) * 1e3:.1f} | {a[:, 1].max():.3f} | "
+                      f"{np.median(a[:, 1]):.3f} | {ok}/{len(e)} | {sum(x[2] for x in e)}/{len(e)} |")
+            a = np.array([x[:2] for x in alls])
+            ok = int(np.sum((a[:, 0] <= 0.005) & (a[:, 1] <= 0.02)))
+            print(f"| {kind} | {name} | all | {a[:, 0].max() * 1e3:.1f} | {np.median(a[:, 0]) * 1e3:.1f} | "
+                  f"{a[:, 1].max():.3f} | {np.median(a[:, 1]):.3f} | {ok}/{len(alls)} | "
+                  f"{sum(x[2] for x in alls)}/{len(alls)} |")
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--extra":
@@ -303,7 +376,15 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--quick", action="store_true", help="1 round, 5 repeats, no anchor sweep")
     ap.add_argument("--no-anchor-sweep", action="store_true")
+    ap.add_argument("--sim-seeds", default="0,1,2,3,4", help="seeds of the simulated-pairs table")
+    ap.add_argument("--sim-frames", type=int, default=10, help="frames per seed (>= 6)")
+    ap.add_argument("--sim-only", action="store_true", help="only the simulated-pairs table")
+    ap.add_argument("--no-sim", action="store_true", help="skip the simulated-pairs table")
     args = ap.parse_args(argv)
+    seeds = [int(v) for v in args.sim_seeds.split(",") if v.strip()]
+    if args.sim_only:
+        sim_pairs_table(seeds, args.sim_frames)
+        return 0
     if args.quick:
         args.rounds, args.repeats, args.no_anchor_sweep = 1, 5, True
     if not DATA.is_dir():
@@ -436,7 +517,10 @@ def main(argv=None) -> int:
 
     print()
     print("Accuracy goal (within 1 cm / 0.05° of REFERENCE's NDT optimum):")
-    for name, res in (("defaults (grid offset, PCL covariance, 8-4-2-1 m)", ours[("DIRECT7", 1)][0][1]),
+    m_vp = NdtMap.build(tgt, 1.0, viewpoint=(0, 0, 0))  # target.pcd is one scan, sensor frame
+    r_vp = ndt_align(src, m_vp, options=NdtOptions(num_threads=1))
+    for name, res in (("defaults (grid offset, PCL covariance + line-voxel rule, 8-4-2-1 m)", ours[("DIRECT7", 1)][0][1]),
+                      ("defaults, map with viewpoint (0, 0, 0) (+ edge-on rule; v2imap register)", r_vp),
                       ("ndt_omp-compatible preset", omp_runs[0][1])):
         dt, dr = delta(T_opt, res.T_target_source)
         print(f"  {name}: {dt * 100:.2f} cm / {dr:.3f}° -> "
@@ -484,6 +568,8 @@ def main(argv=None) -> int:
                                   "NO ({:.2f} m / {:.1f}°)".format(*delta(C, rows[0]["T"]))))
                 print(f"| {meth} | {x:g} | " + " | ".join(cells) + " |")
     print("| ndt_omp DIRECT7 (REFERENCE.md) | 0.5-3 | converges to 3 m / 30° only with 40+ iterations | | |")
+    if not args.no_sim:
+        sim_pairs_table(seeds, args.sim_frames)
     return 0
 
 

@@ -11,6 +11,7 @@ from v2imap.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg, transfo
 from v2imap.maps import _kernels as K
 from v2imap.maps import _reference as REF
 from v2imap.maps.ndt import (
+    MAPPING_ENGINE_VALUES,
     NEIGHBOR_SEARCHES,
     NdtMap,
     NdtOptions,
@@ -160,6 +161,62 @@ def test_gaussians_match_direct_computation():
     assert checked > 20
 
 
+def test_line_voxels_get_no_gaussian_and_the_mapping_model_is_unchanged():
+    """line_ratio: a voxel sampled along one scan line (points on a line, 2 cm range noise
+    across it) has no Gaussian; one with a 2-D spread keeps PCL's; 0 is PCL's model."""
+    rng = np.random.default_rng(3)
+    o = np.array([0.5, 0.5, 0.5])  # inside voxel (0, 0, 0) of a grid anchored at 0
+    line = o + np.outer(rng.uniform(-0.45, 0.45, 40), [1.0, 0.2, 0.0]) \
+        + rng.normal(0, [0.0, 0.02, 0.001], (40, 3))
+    patch = o + [2.0, 0.0, 0.0] + np.column_stack([rng.uniform(-0.45, 0.45, (40, 2)),
+                                                   rng.normal(0, 0.001, 40)])
+    m = NdtMap.build(np.vstack([line, patch]), 1.0, grid_origin=(0, 0, 0))
+    ids = K.insert_voxels(m.level(1.0).table_keys.copy(), m.level(1.0).table_vals.copy(),
+                          np.array([[0, 0, 0], [2, 0, 0]]), 10**9)[0]
+    pcl, ours = m.level(1.0), m.level(1.0, line_ratio=NdtOptions().line_ratio)
+    assert NdtOptions().line_ratio == 0.1 and m.line_ratio == 0.0
+    assert list(pcl.valid[ids]) == [1, 1] and list(ours.valid[ids]) == [0, 1]
+    assert np.array_equal(pcl.icov[ids[1]], ours.icov[ids[1]])
+    # the map builder's / localizer's engine values keep PCL's model exactly
+    mp = m.level(1.0, MAPPING_ENGINE_VALUES["min_points_per_voxel"],
+                 line_ratio=MAPPING_ENGINE_VALUES["line_ratio"])
+    assert mp is pcl
+    with pytest.raises(UsageError, match=r"line_ratio must be in \[0, 1\), got 1.0"):
+        ndt_align(line, m, options=NdtOptions(line_ratio=1.0))
+    with pytest.raises(UsageError, match=r"line_ratio must be in \[0, 1\), got -0.1"):
+        NdtMap.build(line, 1.0, line_ratio=-0.1)
+
+
+def test_edge_on_planes_of_a_single_scan_get_no_gaussian():
+    """edge_on_deg: a planar voxel whose plane contains the line of sight from the scan's
+    viewpoint (one beam's scan cone) has no Gaussian; seen face-on it keeps PCL's; a map
+    without a viewpoint, or the mapping engine values, are unaffected."""
+    rng = np.random.default_rng(4)
+    c = np.array([10.5, 0.5, 0.5])  # voxel (10, 0, 0) of a grid anchored at 0
+    # a patch in the plane z = 0.5 + 0.02 (x - 10.5) plus noise along z: it holds the ray from
+    # (0, 0, 0.29) through its centre, i.e. it is seen exactly edge-on from there
+    uv = rng.uniform(-0.45, 0.45, (60, 2))
+    pts = c + np.column_stack([uv[:, 0], uv[:, 1], 0.02 * uv[:, 0] + rng.normal(0, 1e-3, 60)])
+    edge_vp = (0.0, 0.0, 0.5 - 0.02 * 10.5)
+    opts = NdtOptions()
+    assert opts.edge_on_deg == 1.0
+
+    def valid(viewpoint, **kw):
+        m = NdtMap.build(pts, 1.0, grid_origin=(0, 0, 0), viewpoint=viewpoint)
+        lvl = m.level(1.0, line_ratio=kw.get("line_ratio", opts.line_ratio),
+                      edge_on_deg=kw.get("edge_on_deg", opts.edge_on_deg))
+        v = K.insert_voxels(lvl.table_keys.copy(), lvl.table_vals.copy(), np.array([[10, 0, 0]]),
+                            10**9)[0][0]
+        return int(lvl.valid[v])
+
+    assert valid(edge_vp) == 0
+    assert valid((10.5, 0.5, 5.0)) == 1  # seen from above
+    assert valid(None) == 1
+    assert valid(edge_vp, line_ratio=0.0, edge_on_deg=MAPPING_ENGINE_VALUES["edge_on_deg"]) == 1
+    with pytest.raises(UsageError, match=r"edge_on_deg must be in \[0, 90\), got 90"):
+        ndt_align(pts, NdtMap.build(pts, 1.0), options=NdtOptions(edge_on_deg=90))
+
+
 # ---------------------------------------------------------------------------------------------
 # alignment
 
@@ -185,7 +242,7 @@ def test_recovers_known_transform(pair, xyzrpy):
     assert dt <= 0.005 and dr <= 0.02
     assert not r.hit_max_iterations and r.reason == ""
     assert r.inlier_ratio > 0.9 and not r.degenerate
-    tp, nvtl = score_pose(src, m, r.T_target_source)
+    tp, nvtl = score_pose(src, m, r.T_target_source, line_ratio=NdtOptions().line_ratio)
     assert tp == pytest.approx(r.transform_probability, rel=1e-12)
     assert nvtl == pytest.approx(r.nvtl, rel=1e-12)
     assert 0 < r.nvtl <= -gauss_constants(1.0)[0]
@@ -304,7 +361,7 @@ def test_empty_map(small):
 def test_map_without_gaussians(small):
     _, src = small
     sparse = np.arange(60, dtype=float).reshape(20, 3) * 5.0  # one point per voxel
-    with pytest.raises(RegistrationError, match=r"^the target map has no voxel with 6\+ points at 1 m"):
+    with pytest.raises(RegistrationError, match=r"^the target map has no voxel with 6\+ points \(not all along a line\) at 1 m"):
         ndt_align(src, NdtMap.build(sparse, 1.0))
 
 
@@ -379,10 +436,12 @@ def test_hdl32_pair_optimum_and_basin(shared_data):
     r = ndt_align(src, m)
     assert r.converged, r.reason
     dt, dr = err(r.T_target_source, T_ref)
-    # ndt_omp's pose is 1.8 cm / 0.06 deg short of the maximum of the same score (our pose
-    # scores higher in every search mode); see the README, section `v2imap register`
-    assert dt < 0.025 and dr < 0.08
-    assert score_pose(src, m, r.T_target_source)[0] > score_pose(src, m, T_ref)[0]
+    # the issue's goal, 1 cm / 0.05 deg from REFERENCE's NDT optimum: measured 0.96 cm / 0.043
+    # deg with the default line-voxel rule (1.02 cm / 0.071 deg without it, PCL's model)
+    assert dt < 0.01 and dr < 0.05
+    lr = NdtOptions().line_ratio  # our pose scores higher than REFERENCE's under our objective
+    assert (score_pose(src, m, r.T_target_source, line_ratio=lr)[0]
+            > score_pose(src, m, T_ref, line_ratio=lr)[0])
     for x, y, yaw in ((1.0, 0.5, 5.0), (3.0, 0.0, 15.0)):
         P = T_from_xyzrpy(x, y, 0, 0, 0, np.radians(yaw)) @ r.T_target_source
         rp = ndt_align(src, m, init_T_target_source=P)

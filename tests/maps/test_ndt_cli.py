@@ -56,6 +56,8 @@ def test_register_writes_result_and_aligned_cloud(clouds):
                 "inlier_ratio", "timings_ms", "inputs", "config"):
         assert key in res
     assert res["timings_ms"]["map_build_ms"] == res["map_build_ms"] > 0
+    assert res["config"]["target_viewpoint"] == [0.0, 0.0, 0.0]
+    assert res["config"]["options"]["line_ratio"] == 0.1
     assert aligned.stat().st_size > 0
     # again without --force: refused, nothing overwritten
     before = out.read_text()
@@ -84,6 +86,11 @@ def test_register_bad_inputs(clouds, tmp_path):
     bad.write_text("1 2 3")
     p = _run(d / "source.pcd", d / "target.pcd", "--init-matrix", bad)
     assert p.returncode == 1 and "needs 16 numbers" in p.stderr
+    p = _run(d / "source.pcd", d / "target.pcd", "--line-ratio", "1.5")
+    assert p.returncode == 2 and p.stderr.strip() == "error: line_ratio must be in [0, 1), got 1.5"
+    p = _run(d / "source.pcd", d / "target.pcd", "--target-viewpoint", "1 2")
+    assert p.returncode == 2 and p.stderr.strip() == (
+        "error: --target-viewpoint takes \"x y z\" (m) or \"none\", got '1 2'")
     # no overlap: exit 0, converged false with a reason, in the JSON too
     out = tmp_path / "far.json"
     p = _run(d / "source.pcd", d / "target.pcd", "--init", "500 0 0 0 0 0", "-o", out)

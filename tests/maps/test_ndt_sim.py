@@ -43,34 +43,57 @@ def test_scan_to_map_within_5mm_and_0_02deg(views, view):
     assert not r.degenerate and r.nvtl_ratio > 0.4
 
 
-def test_vehicle_scan_to_roadside_scan(views):
-    """Two different sensors, 8.5 m apart: the pairwise case of cooperative perception."""
+@pytest.mark.parametrize("viewpoint", [(0.0, 0.0, 0.0), None])
+def test_vehicle_scan_to_roadside_scan(views, viewpoint):
+    """Two different sensors, 8.5 m apart: the pairwise case of cooperative perception, with
+    default options (the issue's goal: 5 mm / 0.02°), on a target map built with the scan's
+    viewpoint (what ``v2imap register`` does) and without."""
     src, T_v = views["vehicle"]
     tgt, T_rs = views["roadside"]
     T_true = invert_T(T_rs) @ T_v  # T_roadside_vehicle
-    r = ndt_align(src, NdtMap.build(tgt, 1.0),
+    r = ndt_align(src, NdtMap.build(tgt, 1.0, viewpoint=viewpoint),
                   init_T_target_source=T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05) @ T_true)
     assert r.converged, r.reason
     dt, dr = _err(T_true, r.T_target_source)
-    # measured 1.6-4.3 mm / 0.006-0.051 deg over frames: scan-to-scan NDT of a sparse VLP-16
-    # against one HDL-32E sweep keeps a sampling bias of that order (the 0.02 deg goal holds
-    # for scans against the map, above), so the rotation bound here is 0.06 deg
-    assert dt <= 0.005 and dr <= 0.06
+    # measured 2.7 mm / 0.009° with the viewpoint, 2.1 mm / 0.005° without; PCL's model
+    # (line_ratio=0: one-scan-line voxels kept as tubes) gives 2.7 mm / 0.050° here
+    # (bench/bench_ndt.py --sim-only: seeds 0-4 x 10 frames)
+    assert dt <= 0.005 and dr <= 0.02, (dt, dr)
 
 
-def test_vehicle_scan_to_roadside_scan_min_points_10(views):
-    """Scan to scan, voxels with 6-9 points (a few beams grazing a voxel) give biased Gaussians;
-    requiring 10 (``NdtOptions.min_points_per_voxel``, no map rebuild) meets the 0.02° goal:
-    measured 2.2 mm / 0.006° here vs 2.7 mm / 0.050° with the default 6 (seed 0, 10 frames:
-    max 0.057° → 0.020°; seed 1: 0.107° → 0.023°)."""
+@pytest.fixture(scope="module")
+def roadside_pair():
+    """Two sweeps of the roadside HDL-32E 0.2 s apart: the pole sways by millimetres and
+    ~0.03° between them, the traffic moves."""
+    from v2imap.sim import HDL32E, build_scenario, simulate_scan
+
+    scn = build_scenario(seed=0, frames=4)
+    scans = []
+    for k, fr in enumerate((2, 0)):
+        st = int(scn.stamps_ns[fr])
+        T = scn.roadside_T_world_lidar(st)
+        scan = simulate_scan(scn.scene_at(st), T, HDL32E, np.random.default_rng(k), stamp_ns=st)
+        scans.append((voxel_grid(scan, 0.1).points_xyz, T))
+    return scans
+
+
+@pytest.mark.parametrize("line_ratio", [None, 0.0])
+def test_roadside_scan_to_roadside_scan(roadside_pair, line_ratio):
+    """Same sensor, same rings: with PCL's model the target's ground rings (single-line voxels,
+    clamped to tubes) lock the source's rings onto them, and the sensor's 0.03° tilt between
+    sweeps (which moves far rings radially by centimetres) comes out as a translation. The
+    default line-voxel rule removes that bias: measured 0.7 mm / 0.001° (0.6 mm / 0.002° with
+    the viewpoint) vs 12 mm / 0.006°."""
     from v2imap.maps.ndt import NdtOptions
 
-    src, T_v = views["vehicle"]
-    tgt, T_rs = views["roadside"]
-    T_true = invert_T(T_rs) @ T_v
-    init = T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05) @ T_true
-    m = NdtMap.build(tgt, 1.0)
-    r = ndt_align(src, m, init_T_target_source=init, options=NdtOptions(min_points_per_voxel=10))
+    (tgt, T_a), (src, T_b) = roadside_pair
+    T_true = invert_T(T_a) @ T_b
+    opts = NdtOptions() if line_ratio is None else NdtOptions(line_ratio=line_ratio, edge_on_deg=0.0)
+    r = ndt_align(src, NdtMap.build(tgt, 1.0, viewpoint=(0, 0, 0)), options=opts,
+                  init_T_target_source=T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05) @ T_true)
     assert r.converged, r.reason
     dt, dr = _err(T_true, r.T_target_source)
-    assert dt <= 0.005 and dr <= 0.02, (dt, dr)
+    if line_ratio is None:
+        assert dt <= 0.005 and dr <= 0.02, (dt, dr)
+    else:  # the documented bias of PCL's model (keeps the rule's reason checkable)
+        assert dt > 0.008, dt

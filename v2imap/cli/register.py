@@ -65,6 +65,17 @@ def _read_matrix(path: str):
                    "finer resolutions on sparse scans).")
 @click.option("--min-fit-ratio", type=float, default=0.6, show_default=True,
               help="Plausibility floor: fraction of matched points that fit their voxel.")
+@click.option("--line-ratio", type=float, default=0.1, show_default=True,
+              help="Target voxels whose points lie along a line (middle covariance eigenvalue "
+                   "below this x the largest: scan lines grazing the voxel) get no Gaussian; "
+                   "0 = PCL's model.")
+@click.option("--edge-on-deg", type=float, default=1.0, show_default=True,
+              help="Planar target voxels whose plane contains the line of sight from "
+                   "--target-viewpoint within this angle (one beam's scan cone, not a "
+                   "surface) get no Gaussian; 0 = off.")
+@click.option("--target-viewpoint", default="0 0 0", show_default=True,
+              help='Where TARGET was scanned from, "x y z" in its frame (a scan in its own '
+                   'sensor frame: 0 0 0); "none" for a map of many scans.')
 @click.option("-o", "--output", default=None, type=click.Path(), help="Result JSON file.")
 @click.option("--aligned", default=None, type=click.Path(),
               help="Write the source cloud moved into the target frame (PCD/PLY/...).")
@@ -72,7 +83,7 @@ def _read_matrix(path: str):
 def command(source: str, target: str, init_text: str | None, init_matrix: str | None,
             voxel: float, resolution: float, coarse: str, neighbors: str, max_iterations: int,
             threads: int | None, min_nvtl_ratio: float, min_fit_ratio: float,
-            output: str | None, aligned: str | None, force: bool) -> None:
+            line_ratio: float, edge_on_deg: float, target_viewpoint: str, output: str | None, aligned: str | None, force: bool) -> None:
     """Align SOURCE to TARGET with NDT and print T_target_source (maps SOURCE points into the
     TARGET frame), convergence, health figures and timings.
 
@@ -84,7 +95,7 @@ def command(source: str, target: str, init_text: str | None, init_matrix: str | 
     from ..io.atomic import check_not_input, write_json
     from ..io.clouds import read_cloud, write_cloud
     from ..maps.ndt import NdtOptions, RegisterConfig, register_clouds
-    from ._common import parse_xyzrpy, print_table
+    from ._common import parse_numbers, parse_xyzrpy, print_table
 
     if init_text is not None and init_matrix is not None:
         raise UsageError("give either --init or --init-matrix, not both")
@@ -105,9 +116,15 @@ def command(source: str, target: str, init_text: str | None, init_matrix: str | 
     options = NdtOptions(resolution=resolution, coarse_to_fine=coarse_levels,
                          neighbor_search=neighbors.upper(), max_iterations=max_iterations,
                          num_threads=threads, min_nvtl_ratio=min_nvtl_ratio,
-                         min_fit_ratio=min_fit_ratio)
+                         min_fit_ratio=min_fit_ratio, line_ratio=line_ratio,
+                         edge_on_deg=edge_on_deg)
+    viewpoint = None
+    if target_viewpoint.strip().lower() != "none":
+        viewpoint = tuple(parse_numbers(
+            target_viewpoint, 3, '--target-viewpoint takes "x y z" (m) or "none"'))
     config = RegisterConfig(voxel=voxel if voxel and voxel > 0 else None,
-                            init_T_target_source=tuple(map(tuple, T0)), options=options)
+                            init_T_target_source=tuple(map(tuple, T0)), options=options,
+                            target_viewpoint=viewpoint)
     src_scan = read_cloud(source)
     tgt_scan = read_cloud(target)
     # organised clouds carry NaN placeholders; they are not data, so drop them here
@@ -122,6 +139,7 @@ def command(source: str, target: str, init_text: str | None, init_matrix: str | 
               "align_ms": result.timings_ms["align_ms"], **d,
               "inputs": {"source": str(source), "target": str(target), **info},
               "config": {"voxel": config.voxel, "init_T_target_source": T0.tolist(),
+                         "target_viewpoint": None if viewpoint is None else list(viewpoint),
                          "options": {k: (list(v) if isinstance(v, tuple) else v)
                                      for k, v in vars(options).items()}}}
     T = result.T_target_source

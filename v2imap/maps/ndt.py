@@ -3,7 +3,7 @@ map building and localization.
 
 API
 ---
-``NdtMap.build(points_xyz, resolutions, *, min_points_per_voxel=6, eigenvalue_ratio=0.01, grid_origin=..., covariance_model="pcl")``
+``NdtMap.build(points_xyz, resolutions, *, min_points_per_voxel=6, eigenvalue_ratio=0.01, grid_origin=..., covariance_model="pcl", line_ratio=0.0, viewpoint=None)``
 (``NdtMap.build_ndt_omp_compatible`` + ``NdtOptions.ndt_omp_compatible()``: koide3/ndt_omp's objective)
     Voxel Gaussians of a target cloud at one or more resolutions (metres). Built once and
     reused; ``add_points(points_xyz)`` extends it incrementally (running sums per voxel, only
@@ -22,7 +22,29 @@ API
 
 Model and score (PCL's; ``../shared/anchors/registration/NDT_NOTES.md``): per-voxel unbiased
 covariance, at least ``min_points_per_voxel`` (6) points, eigenvalues clamped to
-``eigenvalue_ratio`` (0.01) of the largest; outlier-mixture constants d1, d2 from
+``eigenvalue_ratio`` (0.01) of the largest; one addition, on by default: voxels whose points
+lie along a line (middle eigenvalue below ``line_ratio`` = 0.1 of the largest, i.e. a spread
+across the line under ~1/3 of the spread along it) get no Gaussian. In a single scan those are
+one or two scan lines grazing the voxel (most ground voxels beyond ~10 m); clamped, they
+become tubes along the target's scan lines, and another scan's points, which lie elsewhere on
+the same surface, are pulled onto those lines: a bias of the optimum, not noise. Measured on
+simulated scan pairs with exact truth (bench/bench_ndt.py, seeds 0-4 x 10 frames, PCL's model
+-> this): one roadside sweep to another 0.5 s later, median 29 -> 1.4 mm, 0/50 -> 50/50 within
+5 mm / 0.02°; a vehicle VLP-16 sweep to a roadside HDL-32E sweep, median 3.4 mm / 0.028° ->
+2.8 mm / 0.010°, 17/50 -> 41/50 within the goal (the rest: frames with weak geometry, up to
+21 mm / 0.12° either way); on the HDL-32 pair 1.02 cm / 0.071° -> 0.96 cm / 0.043° from
+REFERENCE's optimum, 0.8x -> 0.4x small_gicp GICP's time (fewer Gaussians). A second rule
+for a target that is one scan, built with ``NdtMap.build(..., viewpoint=)`` (its sensor
+origin; :func:`register_clouds` passes the target frame's origin): a planar voxel whose plane
+contains the line of sight within ``edge_on_deg`` (1°) has no Gaussian. A real surface seen
+that edge-on returns almost nothing; such a plane is one beam's scan cone (a scan line whose
+points spread along their rays), tilted from the true surface by the beam's elevation. On the
+simulator these planes hold the line of sight within 0.01-0.11°, real surfaces are 13-90°
+from it. With it, roadside-to-roadside max rotation error 0.015 -> 0.008°, vehicle-to-roadside
+max 0.121° -> 0.092°, and vehicle-to-vehicle median 0.110 -> 0.086°. ``line_ratio=0``,
+``edge_on_deg=0`` (and :data:`MAPPING_ENGINE_VALUES`, which maps built from many scans use)
+is PCL's model.
+Outlier-mixture constants d1, d2 from
 ``outlier_ratio`` (0.55) and the resolution; a source point ``x`` moved to ``x'`` scores
 ``Σ_k -d1 exp(-d2/2 q_k^T Σ_k^-1 q_k)``, ``q_k = x' - μ_k``, summed over the neighbour voxels of
 ``neighbor_search``: DIRECT1 (own voxel), DIRECT7 (own + 6 faces), DIRECT26 (own + all 26
@@ -43,7 +65,8 @@ Convergence and health, one documented test each:
   line; so does a result more than ``max_correction`` (6 m) / ``max_correction_deg`` (60°)
   from the initial guess (beyond the basin we measured: such a start was too far off).
   Measured: right poses have NVTL ratio 0.37-0.61 and fit ratio 0.67-0.99 (HDL-32
-  pair 0.47 / 0.86; simulated vehicle-to-roadside scans 0.37 / 0.67; scans to the simulated
+  pair 0.47 / 0.86; simulated vehicle-to-roadside scans 0.41 / 0.83 (0.37 / 0.67 with
+  line_ratio=0); scans to the simulated
   map 0.55+), wrong local optima from far-off starts 0.11-0.37 and 0.22-0.56; no single
   figure separates them everywhere, both together did in every case we ran.
 * Metrics at the final pose, final resolution, all source points: ``transform_probability``
@@ -73,10 +96,19 @@ coarse levels derived in this call (0 after ``NdtMap.prepare``); :func:`register
 ``voxel_ms`` and ``map_build_ms``.
 
 Reductions are in fixed chunks summed in order, so results do not depend on ``num_threads``.
-Known limit: scan-to-scan registration of one sweep against another of the same spinning
-sensor matches ring patterns on the ground as much as geometry; on the simulated roadside
-pole a 0.03° mount tilt came out as 2-4 cm of translation at 1 m (2 cm at 0.5 m). Aligning
-to a map of several sweeps (what the map builder does) or to the static scene does not show it.
+Known limits: scan-to-scan registration matches scan patterns as well as geometry. With
+``line_ratio=0`` a 0.03° sway of the simulated roadside pole came out as 2-4 cm of translation
+(the ground rings of a tilted sensor move like a translation); the line rule removes that
+(at most 3.4 mm). Two sweeps of the moving vehicle's VLP-16 2.8 m apart still come out
+0.08-0.11° (median per seed) off, mostly pitch, with or without the rules and even with the
+ground voxels made exactly planar (its ground is a few rings metres apart; what is left of
+its walls is sampled by the same rings from a different distance): sweep-to-sweep odometry
+of a 16-beam sensor does not reach 0.02°. Vehicle-to-roadside scans miss the goal in 11 of
+50 simulated frames: 5 just past it (at most 7.1 mm / 0.027°), 6 in frames with weak geometry
+(translation information ratio 0.07-0.15; up to 19 mm / 0.09°), where the bias comes from
+well-sampled voxels on the traffic, whose sides the two sensors (8-14 m apart, 1.6 m and
+5.4 m high) see differently; without traffic 46 of 50 frames meet it. Aligning to a map of
+several sweeps (what the map builder does) or to the static scene does not show these.
 """
 
 from __future__ import annotations
@@ -104,7 +136,7 @@ MIN_SOURCE_POINTS = 10
 # Engine values the map builder and the localizer were tuned on (their gates and health
 # thresholds are relative to scores under these). They apply them over NdtOptions' defaults,
 # so a change of a default for pairwise registration does not silently retune them.
-MAPPING_ENGINE_VALUES: dict = {"min_points_per_voxel": 6}
+MAPPING_ENGINE_VALUES: dict = {"min_points_per_voxel": 6, "line_ratio": 0.0, "edge_on_deg": 0.0}
 
 
 @dataclass(frozen=True)
@@ -128,6 +160,14 @@ class NdtOptions:
     outlier_ratio: float = 0.55
     min_points_per_voxel: int | None = None  # None = the map's (6 unless built otherwise)
     eigenvalue_ratio: float | None = None    # None = the map's (0.01 unless built otherwise)
+    # voxels whose middle covariance eigenvalue is below this x the largest (points along a
+    # line: scan lines grazing the voxel) get no Gaussian (voxel_gaussians docstring);
+    # None = the map's (0, off, unless built otherwise)
+    line_ratio: float | None = 0.1
+    # for a map of one scan (NdtMap.build(..., viewpoint=)): planar voxels whose plane contains
+    # the line of sight within this angle (a beam's scan cone, voxel_gaussians docstring) get
+    # no Gaussian; no effect on a map without a viewpoint; None = the map's (0, off)
+    edge_on_deg: float | None = 1.0
     coarse_max_points: int = 4000            # source points used at coarse levels (stride subsample)
     coarse_points_scale: float = 2.0         # level r uses coarse_max_points * min(1, scale / r)
     min_overlap: float = 0.1                 # fraction of source points near a map voxel
@@ -147,7 +187,8 @@ class NdtOptions:
         :meth:`NdtMap.build_ndt_omp_compatible`. The optimiser stays ours (it converges to the
         optimum of that objective rather than stopping at ndt_omp's 1 cm step test)."""
         kw = dict(resolution=1.0, coarse_to_fine=(), neighbor_search="DIRECT7", outlier_ratio=0.55,
-                  min_points_per_voxel=6, eigenvalue_ratio=0.01)
+                  min_points_per_voxel=6, eigenvalue_ratio=0.01, line_ratio=0.0,
+                  edge_on_deg=0.0)
         kw.update(overrides)
         return cls(**kw)
 
@@ -173,6 +214,10 @@ class NdtOptions:
             raise UsageError(f"coarse_to_fine resolutions must be positive, got {self.coarse_to_fine}")
         if self.num_threads is not None and self.num_threads < 1:
             raise UsageError(f"num_threads must be at least 1, got {self.num_threads}")
+        if self.line_ratio is not None and not 0.0 <= self.line_ratio < 1.0:
+            raise UsageError(f"line_ratio must be in [0, 1), got {self.line_ratio}")
+        if self.edge_on_deg is not None and not 0.0 <= self.edge_on_deg < 90.0:
+            raise UsageError(f"edge_on_deg must be in [0, 90), got {self.edge_on_deg}")
 
 
 @dataclass
@@ -252,7 +297,8 @@ class NdtMap:
     def __init__(self, resolutions: Sequence[float] | float, *, min_points_per_voxel: int = 6,
                  eigenvalue_ratio: float = 0.01,
                  grid_origin: Sequence[float] = DEFAULT_GRID_ORIGIN,
-                 covariance_model: str = "pcl") -> None:
+                 covariance_model: str = "pcl", line_ratio: float = 0.0,
+                 viewpoint: Sequence[float] | None = None) -> None:
         res = [float(resolutions)] if np.isscalar(resolutions) else [float(r) for r in resolutions]
         if not res or any(not (r > 0 and math.isfinite(r)) for r in res):
             raise UsageError(f"NDT map resolutions must be positive numbers of metres, got {resolutions}")
@@ -264,34 +310,54 @@ class NdtMap:
         if covariance_model not in COVARIANCE_MODELS:
             raise UsageError(f"covariance_model must be one of {', '.join(COVARIANCE_MODELS)}, "
                              f"got {covariance_model!r}")
+        if not 0.0 <= line_ratio < 1.0:
+            raise UsageError(f"line_ratio must be in [0, 1), got {line_ratio}")
         self.covariance_model = covariance_model
         self.min_points_per_voxel = int(min_points_per_voxel)
         self.eigenvalue_ratio = float(eigenvalue_ratio)
+        self.line_ratio = float(line_ratio)
+        self.edge_on_deg = 0.0  # the map's own: off (NdtOptions.edge_on_deg turns it on)
+        self.viewpoint = None if viewpoint is None else np.asarray(viewpoint, float).reshape(3)
+        if self.viewpoint is not None and not np.all(np.isfinite(self.viewpoint)):
+            raise UsageError(f"viewpoint must be three finite numbers, got {viewpoint}")
         self.grid_origin = np.asarray(grid_origin, dtype=np.float64).reshape(3)
         if not np.all(np.isfinite(self.grid_origin)):
             raise UsageError(f"grid_origin must be three finite numbers, got {grid_origin}")
         self._built = sorted(set(res))
-        # (resolution, min points, eigenvalue ratio) -> level; the built ones plus derived ones
-        self._levels: dict[tuple[float, int, float], VoxelLevel] = {
-            (r, self.min_points_per_voxel, self.eigenvalue_ratio):
-                VoxelLevel(r, min_points_per_voxel=self.min_points_per_voxel,
-                           eigenvalue_ratio=self.eigenvalue_ratio, origin=self.grid_origin,
-                           covariance_model=self.covariance_model)
+        # (resolution, min points, eigenvalue ratio, line ratio) -> level; the built ones plus
+        # derived ones
+        self._levels: dict[tuple[float, int, float, float], VoxelLevel] = {
+            self._key(r): VoxelLevel(r, min_points_per_voxel=self.min_points_per_voxel,
+                                     eigenvalue_ratio=self.eigenvalue_ratio, origin=self.grid_origin,
+                                     covariance_model=self.covariance_model,
+                                     line_ratio=self.line_ratio, viewpoint=self.viewpoint,
+                                     edge_on_deg=self.edge_on_deg)
             for r in self._built}
+
+    def _key(self, r: float) -> tuple[float, int, float, float, float]:
+        """The cache key of a built level (the map's own regularisation)."""
+        return (r, self.min_points_per_voxel, self.eigenvalue_ratio, self.line_ratio,
+                self.edge_on_deg)
 
     @classmethod
     def build(cls, points_xyz: np.ndarray, resolutions: Sequence[float] | float, *,
               min_points_per_voxel: int = 6, eigenvalue_ratio: float = 0.01,
               grid_origin: Sequence[float] = DEFAULT_GRID_ORIGIN,
-              covariance_model: str = "pcl") -> NdtMap:
+              covariance_model: str = "pcl", line_ratio: float = 0.0,
+              viewpoint: Sequence[float] | None = None) -> NdtMap:
         """Voxel Gaussians of ``points_xyz`` (N,3, target frame) at ``resolutions`` (m).
 
         ``grid_origin`` (m) is where voxel (0, 0, 0) starts; ``(0, 0, 0)`` is PCL's grid.
         ``covariance_model``: ``"pcl"`` (unbiased, PCL 1.13) or ``"ndt_omp"`` (koide3/ndt_omp's
-        ``(n-1)/n²`` normaliser and dropped negative-eigenvalue voxels)."""
+        ``(n-1)/n²`` normaliser and dropped negative-eigenvalue voxels). ``line_ratio``: the
+        map's own line-voxel rule (0 = off); :func:`ndt_align` applies
+        ``NdtOptions.line_ratio`` (0.1) over it, deriving those Gaussians from the same sums.
+        ``viewpoint``: for a target that is *one scan*, its sensor origin in the target frame
+        (``(0, 0, 0)`` for a scan in its own sensor frame); enables
+        ``NdtOptions.edge_on_deg``. Leave it None for maps of many scans."""
         m = cls(resolutions, min_points_per_voxel=min_points_per_voxel,
                 eigenvalue_ratio=eigenvalue_ratio, grid_origin=grid_origin,
-                covariance_model=covariance_model)
+                covariance_model=covariance_model, line_ratio=line_ratio, viewpoint=viewpoint)
         m.add_points(points_xyz)
         return m
 
@@ -315,7 +381,7 @@ class NdtMap:
     @property
     def num_points(self) -> int:
         """Points added so far (from the voxel counts, so restored sums count too)."""
-        lvl = self._levels[(self._built[0], self.min_points_per_voxel, self.eigenvalue_ratio)]
+        lvl = self._levels[self._key(self._built[0])]
         return int(lvl.count[: lvl.n_voxels].sum())
 
     @property
@@ -326,20 +392,24 @@ class NdtMap:
     @property
     def num_voxels(self) -> int:
         """Voxels with a Gaussian at the finest built resolution."""
-        return self._levels[(self._built[0], self.min_points_per_voxel,
-                             self.eigenvalue_ratio)].num_gaussians
+        return self._levels[self._key(self._built[0])].num_gaussians
 
     def num_voxels_at(self, resolution: float) -> int:
         return self.level(resolution).num_gaussians
 
     def level(self, resolution: float, min_points_per_voxel: int | None = None,
-              eigenvalue_ratio: float | None = None) -> VoxelLevel:
-        """The voxel level at ``resolution`` (derived from a finer built level if needed)."""
+              eigenvalue_ratio: float | None = None, line_ratio: float | None = None,
+              edge_on_deg: float | None = None) -> VoxelLevel:
+        """The voxel level at ``resolution`` (derived from a finer built level if needed);
+        ``None`` regularisation settings are the map's. ``edge_on_deg`` has no effect on a
+        map without a viewpoint."""
         mp = self.min_points_per_voxel if min_points_per_voxel is None else int(min_points_per_voxel)
         er = self.eigenvalue_ratio if eigenvalue_ratio is None else float(eigenvalue_ratio)
+        lr_ = self.line_ratio if line_ratio is None else float(line_ratio)
+        ed = self.edge_on_deg if edge_on_deg is None or self.viewpoint is None else float(edge_on_deg)
         r = float(resolution)
-        for (lr, lmp, ler), lvl in self._levels.items():
-            if _same(lr, r) and lmp == mp and ler == er:
+        for (lr, lmp, ler, llr, led), lvl in self._levels.items():
+            if _same(lr, r) and lmp == mp and ler == er and llr == lr_ and led == ed:
                 return lvl
         if mp < 3:
             raise UsageError(f"min_points_per_voxel must be at least 3, got {mp}")
@@ -347,9 +417,10 @@ class NdtMap:
         for b in sorted(self._built, reverse=True):
             f = r / b
             if f >= 1 - 1e-9 and abs(f - round(f)) < 1e-6:
-                src = self._levels[(b, self.min_points_per_voxel, self.eigenvalue_ratio)]
-                lvl = src.coarsened(int(round(f)), min_points_per_voxel=mp, eigenvalue_ratio=er)
-                self._levels[(r, mp, er)] = lvl
+                src = self._levels[self._key(b)]
+                lvl = src.coarsened(int(round(f)), min_points_per_voxel=mp, eigenvalue_ratio=er,
+                                    line_ratio=lr_, edge_on_deg=ed)
+                self._levels[(r, mp, er, lr_, ed)] = lvl
                 return lvl
         raise RegistrationError(
             f"the NDT map has resolutions {', '.join(f'{b:g}' for b in self._built)} m and "
@@ -359,7 +430,8 @@ class NdtMap:
         """Derive every level ``options`` will use, with its neighbour lists, now, so later
         alignments do not pay for it (after ``add_points`` the lists are rebuilt on use)."""
         for r in options.levels():
-            lvl = self.level(r, options.min_points_per_voxel, options.eigenvalue_ratio)
+            lvl = self.level(r, options.min_points_per_voxel, options.eigenvalue_ratio,
+                             options.line_ratio, options.edge_on_deg)
             lvl.neighbor_lists(options.neighbor_search)
 
 
@@ -592,12 +664,13 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
         raise RegistrationError("the target NDT map is empty; build it from a non-empty cloud")
     levels = opts.levels()
     t_start = time.perf_counter()
-    lvls = [target_map.level(r, opts.min_points_per_voxel, opts.eigenvalue_ratio) for r in levels]
+    lvls = [target_map.level(r, opts.min_points_per_voxel, opts.eigenvalue_ratio, opts.line_ratio,
+                             opts.edge_on_deg) for r in levels]
     t_levels = time.perf_counter()
     if lvls[-1].num_gaussians == 0:
         raise RegistrationError(
-            f"the target map has no voxel with {lvls[-1].min_points_per_voxel}+ points at "
-            f"{levels[-1]:g} m; use a larger resolution or a denser target")
+            f"the target map has no voxel with {lvls[-1].min_points_per_voxel}+ points (not all "
+            f"along a line) at {levels[-1]:g} m; use a larger resolution or a denser target")
 
     T = T0
     per_level: dict[str, int] = {}
@@ -696,10 +769,15 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
 
 def score_pose(source_xyz: np.ndarray, target_map: NdtMap, T_target_source: np.ndarray,
                resolution: float | None = None, neighbor_search: str = "DIRECT7",
-               outlier_ratio: float = 0.55) -> tuple[float, float]:
+               outlier_ratio: float = 0.55, line_ratio: float | None = None,
+               edge_on_deg: float | None = None) -> tuple[float, float]:
     """``(transform_probability, nvtl)`` of one pose, no optimisation (one kernel pass).
 
-    ``resolution`` defaults to the map's finest; see the module docstring for definitions."""
+    ``resolution`` defaults to the map's finest; see the module docstring for definitions.
+    ``line_ratio`` None scores the map's own Gaussians (line rule off unless the map was built
+    with one, which is what the localizer's gates were tuned on); pass
+    ``NdtOptions().line_ratio`` (and ``edge_on_deg``) for the figures :func:`ndt_align` reports
+    with its defaults."""
     if neighbor_search not in NEIGHBOR_SEARCHES:
         raise UsageError(f"neighbor_search must be one of {', '.join(NEIGHBOR_SEARCHES)}")
     src = _check_points(source_xyz, "source cloud")
@@ -707,7 +785,8 @@ def score_pose(source_xyz: np.ndarray, target_map: NdtMap, T_target_source: np.n
         raise RegistrationError("the source cloud is empty")
     T = _check_init(T_target_source)
     r = target_map.resolutions[0] if resolution is None else float(resolution)
-    ev = _Evaluator(src, target_map.level(r), neighbor_search, outlier_ratio)
+    ev = _Evaluator(src, target_map.level(r, line_ratio=line_ratio, edge_on_deg=edge_on_deg),
+                    neighbor_search, outlier_ratio)
     score, nvtl_sum, nb, _, _, _ = ev.metrics(T)
     return float(score / len(src)), float(nvtl_sum / nb) if nb else 0.0
 
@@ -718,6 +797,9 @@ class RegisterConfig:
 
     voxel: float | None = 0.1          # m, centroid voxel filter on both clouds; None/0 = off
     init_T_target_source: tuple[tuple[float, ...], ...] = tuple(map(tuple, np.eye(4)))
+    # the target is one scan taken from here (target frame; a scan in its own sensor frame:
+    # the origin), for NdtOptions.edge_on_deg; None = unknown (a map of many scans)
+    target_viewpoint: tuple[float, float, float] | None = (0.0, 0.0, 0.0)
     options: NdtOptions = field(default_factory=NdtOptions)
 
 
@@ -749,7 +831,8 @@ def register_clouds(source_xyz: np.ndarray, target_xyz: np.ndarray,
     t1 = time.perf_counter()
     target_map = NdtMap.build(tgt_f, cfg.options.resolution,
                               min_points_per_voxel=cfg.options.min_points_per_voxel or 6,
-                              eigenvalue_ratio=cfg.options.eigenvalue_ratio or 0.01)
+                              eigenvalue_ratio=cfg.options.eigenvalue_ratio or 0.01,
+                              viewpoint=cfg.target_viewpoint)
     target_map.prepare(cfg.options)
     t2 = time.perf_counter()
     result = ndt_align(src_f, target_map, init_T_target_source=np.array(cfg.init_T_target_source),

@@ -20,6 +20,24 @@ slightly negative from round-off (an exactly planar patch); we clamp it like any
 eigenvalue, so noise-free planes keep their Gaussians.
 ``covariance_model="ndt_omp"`` instead reproduces koide3/ndt_omp: the ML covariance times
 (n-1)/n and negative-eigenvalue voxels dropped.
+
+Line voxels (``line_ratio`` > 0): a voxel whose middle eigenvalue is below ``line_ratio`` times
+the largest has no Gaussian. Its points lie along a line (in a scan: one or two scan lines
+grazing the voxel, typical of the ground and of far walls); PCL's clamp then turns it into a
+thin tube a few centimetres wide, a model of the *scan pattern*, not of the surface (which
+extends between the lines), and another sensor's points pull towards the target's scan lines.
+The clamp was designed for one degenerate direction (a plane), not two. Tested on the
+eigenvalues before the clamp; 0 (off) unless asked for (``NdtOptions.line_ratio`` asks).
+
+Edge-on voxels (``viewpoint`` given and ``edge_on_deg`` > 0): for a level built from one scan
+taken at ``viewpoint``, a planar voxel (smallest eigenvalue below ``PLANAR_RATIO`` of the
+middle one) whose plane contains the line of sight from the viewpoint within ``edge_on_deg``
+has no Gaussian. A real surface seen that edge-on returns (almost) nothing; such a "plane"
+is the scan cone of one beam: one scan line whose points spread along their rays (range
+noise, and small height changes of grazed ground, which move a hit far along its ray). Its
+normal is the cone's, tilted from the surface's by the beam's elevation, and other scans'
+points are pulled onto the cone. Measured on the simulator: these voxels' planes contain the
+line of sight within 0.01-0.11°, real surfaces' are 13-90° from it.
 """
 
 from __future__ import annotations
@@ -28,9 +46,11 @@ import numpy as np
 
 from . import _kernels as K
 
-__all__ = ["COVARIANCE_MODELS", "VoxelLevel", "pack_ijk_limit"]
+__all__ = ["COVARIANCE_MODELS", "PLANAR_RATIO", "VoxelLevel", "pack_ijk_limit"]
 
 pack_ijk_limit = 1 << 20
+# a voxel counts as planar (its normal is defined) when λ0 < PLANAR_RATIO · λ1
+PLANAR_RATIO = 0.1
 
 # "pcl": PCL 1.13 / master, unbiased covariance, round-off-negative eigenvalues clamped (ours).
 # "ndt_omp": koide3/ndt_omp's older PCL copy: the ML covariance times (n-1)/n, i.e.
@@ -43,7 +63,8 @@ class VoxelLevel:
 
     def __init__(self, resolution: float, *, min_points_per_voxel: int = 6,
                  eigenvalue_ratio: float = 0.01, origin=(0.0, 0.0, 0.0),
-                 covariance_model: str = "pcl") -> None:
+                 covariance_model: str = "pcl", line_ratio: float = 0.0,
+                 viewpoint=None, edge_on_deg: float = 0.0) -> None:
         if covariance_model not in COVARIANCE_MODELS:
             from ..errors import UsageError
 
@@ -55,6 +76,11 @@ class VoxelLevel:
         self.origin = np.ascontiguousarray(np.asarray(origin, dtype=np.float64).reshape(3))
         self.min_points_per_voxel = int(min_points_per_voxel)
         self.eigenvalue_ratio = float(eigenvalue_ratio)
+        self.line_ratio = float(line_ratio)
+        # the sensor origin of a single-scan level (same frame as the points), or None
+        self.viewpoint = (None if viewpoint is None
+                          else np.asarray(viewpoint, dtype=np.float64).reshape(3).copy())
+        self.edge_on_deg = float(edge_on_deg)
         self.n_voxels = 0
         cap = 16
         self.ijk = np.zeros((cap, 3), dtype=np.int64)
@@ -140,6 +166,14 @@ class VoxelLevel:
         good = np.isfinite(lmax) & (lmax > 0)
         if omp:  # ndt_omp drops (not clamps) voxels with a negative eigenvalue
             good &= (lam[:, 0] >= 0) & (lam[:, 1] >= 0)
+        if self.line_ratio > 0:  # points along a line: a scan-pattern tube (module docstring)
+            good &= lam[:, 1] >= self.line_ratio * lmax
+        if self.viewpoint is not None and self.edge_on_deg > 0:  # a beam's scan cone (docstring)
+            sight = mu + self.origin + self.ijk[ids] * self.resolution - self.viewpoint
+            sight /= np.maximum(np.linalg.norm(sight, axis=1), 1e-12)[:, None]
+            cos_n = np.abs(np.einsum("ni,ni->n", vec[:, :, 0], sight))
+            edge_on = (lam[:, 0] < PLANAR_RATIO * lam[:, 1]) & (cos_n < np.sin(np.radians(self.edge_on_deg)))
+            good &= ~edge_on
         lam = np.maximum(lam, self.eigenvalue_ratio * lmax[:, None])
         with np.errstate(divide="ignore", invalid="ignore"):
             C = np.einsum("nij,nj,nkj->nik", vec, 1.0 / lam, vec)
@@ -150,7 +184,9 @@ class VoxelLevel:
 
     # -- derived levels -----------------------------------------------------------------
     def coarsened(self, factor: int, *, min_points_per_voxel: int | None = None,
-                  eigenvalue_ratio: float | None = None) -> VoxelLevel:
+                  eigenvalue_ratio: float | None = None,
+                  line_ratio: float | None = None,
+                  edge_on_deg: float | None = None) -> VoxelLevel:
         """The level with voxels ``factor`` times larger, from these sums (exact); factor 1
         with other regularisation settings re-derives the Gaussians of the same voxels."""
         out = VoxelLevel(
@@ -158,7 +194,10 @@ class VoxelLevel:
             min_points_per_voxel=(self.min_points_per_voxel if min_points_per_voxel is None
                                   else min_points_per_voxel),
             eigenvalue_ratio=self.eigenvalue_ratio if eigenvalue_ratio is None else eigenvalue_ratio,
-            origin=self.origin, covariance_model=self.covariance_model)
+            origin=self.origin, covariance_model=self.covariance_model,
+            line_ratio=self.line_ratio if line_ratio is None else line_ratio,
+            viewpoint=self.viewpoint,
+            edge_on_deg=self.edge_on_deg if edge_on_deg is None else edge_on_deg)
         nv = self.n_voxels
         if nv == 0:
             return out
