@@ -12,10 +12,10 @@ Pipeline per scan (all geometry in the map frame, whose z axis is up):
 5. oriented boxes by L-shape fitting (search over headings, closeness criterion), bottom on
    the ground grid, top at the highest point; class from size; a car seen only partly is
    completed to the class's prior size away from the sensor (the visible faces are the near
-   ones);
+   ones); fragments too small to be objects join a sparse vehicle anywhere it could lie;
 6. optionally the same on clusters of *static* non-ground points (parked cars are part of the
    map, so subtraction alone cannot find them): only those whose shape is clearly a vehicle
-   are kept, with a lower score.
+   are kept, with a lower score, and none that overlaps a moving vehicle's box.
 
 Without a map (``BackgroundModel.from_scan_ground``) every non-ground point is foreground and
 only the class shape rules decide; that is the vehicle-only baseline.
@@ -90,6 +90,8 @@ class BackgroundOptions:
     ground_clearance: float = 0.2    # points lower than this above the ground are ground
     ground_plane_tolerance: float = 0.2  # ground cells higher than this above the map's ground
                                      # plane saw only objects (raise it for hilly crossings)
+    ground_fill_cells: int = 5       # cells with no ground seen take the lowest ground this
+                                     # many cells around (0: that of the nearest seen cell)
     max_height: float = 4.5          # points higher than this above the ground are ignored
     tall_height: float = 3.9         # BEV cells with points higher than this are structure
     min_range: float = 2.0           # sensor-centred range crop
@@ -113,7 +115,13 @@ class BackgroundOptions:
     static_min_visible: float = 1.3  # shortest visible extent of a static (map) vehicle cluster
     refit_sparse_radius: float = 35.0  # > 0: a sparse vehicle box with a well-seen vehicle this
                                       # close (a queue, a parking row) is refitted at its axis
+    refit_sparse_points: int = 80    # ... "sparse": fewer points than this (= not well seen)
+    refit_sparse_max_width: float = 1.2  # ... and, if not a map (parked) cluster, a visible
+                                     # footprint narrower than this on one axis
+    refit_same_kind: bool = True     # ... a parked box's row neighbour is parked, a moving one's moving
     refit_sparse_lateral: float = 3.0  # > 0: ... and within this of that vehicle's axis line
+    merge_reach: bool = True         # fragments join a sparse vehicle box anywhere it could lie
+    merge_reach_points: int = 40     # ... when it has fewer points than this
     score_points: float = 15.0       # score = n / (n + score_points)
     use_kernels: bool = True         # numba kernels (False: the numpy twins)
     level_map: bool = True           # work in a ground-aligned frame (a map built from a tilted
@@ -171,7 +179,7 @@ class GroundGrid:
     def from_points(cls, points_xyz: np.ndarray, cell: float, erosion_cells: int = 2,
                     margin: float = 5.0, coarse_cells: int = 5,
                     level_tolerance: float = 0.3, plane: np.ndarray | None = None,
-                    plane_tolerance: float = 0.5) -> GroundGrid:
+                    plane_tolerance: float = 0.5, fill_cells: int = 0) -> GroundGrid:
         from scipy import ndimage
 
         pts = np.asarray(points_xyz, dtype=np.float64)
@@ -201,6 +209,14 @@ class GroundGrid:
         # the minimum over a neighbourhood gives them the height of the road beside them.
         if erosion_cells > 0:
             grid = ndimage.minimum_filter(grid, size=2 * erosion_cells + 1, mode="nearest")
+            valid = np.isfinite(grid)
+        if fill_cells > 0 and not valid.all():
+            # A cell that never saw ground lies under or behind an object, which stands on the
+            # lowest surface around it (a car parked at the kerb on the road, not on the raised
+            # pavement beside it, whose ground the sensor saw over the car): holes take the
+            # lowest ground within ``fill_cells``, not that of the nearest seen cell.
+            low = ndimage.minimum_filter(grid, size=2 * fill_cells + 1, mode="nearest")
+            grid = np.where(valid, grid, low)
             valid = np.isfinite(grid)
         if not valid.all():
             _, (ny, nx) = ndimage.distance_transform_edt(~valid, return_indices=True)
@@ -313,7 +329,8 @@ class BackgroundModel:
         ground = GroundGrid.from_points(_ground_candidates(pts, options), options.ground_cell,
                                         options.ground_erosion_cells,
                                         plane=fit_ground_plane(pts),
-                                        plane_tolerance=options.ground_plane_tolerance)
+                                        plane_tolerance=options.ground_plane_tolerance,
+                                        fill_cells=options.ground_fill_cells)
         tilt = float(np.degrees(np.arccos(np.clip(T_level_map[2, 2], -1.0, 1.0))))
         return cls(origin, options.map_voxel, keys, ground, True,
                    {"map_points": len(pts), "voxels": len(keys), "map_tilt_deg": round(tilt, 3),
@@ -454,7 +471,9 @@ def classify_size(length: float, width: float, height: float) -> str | None:
         return None
     if height > 1.9 or length > 5.4:
         return "Van" if width <= 2.6 else None
-    if height >= 0.8 and width <= 2.4:
+    if width <= 2.4 and (height >= 0.8 or (height >= 0.6 and length >= 3.0 and width >= 1.2)):
+        # (a far car's lower body seen as a full L, its roof ring apart: a car's footprint
+        # on both axes makes up for a low visible top)
         return "Car"
     return None
 
@@ -475,6 +494,11 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
         min1, max1, min2, max2 = min2, max2, -max1, -min1
         ext1, ext2 = ext2, ext1
     label = classify_size(ext1, ext2, height)
+    if (label in ("Pedestrian", "Cyclist") and ext1 > 1.2 and height <= 1.9
+            and float(pts[:, 2].min()) > top - 0.3):
+        # every point within a hand's breadth of the top, over more than a person's length:
+        # a scan line across a car's roof (a rider's head and shoulders are not a metre long)
+        label = "Car"
     if label is None:
         return None
     visible = (float(ext1), float(ext2))
@@ -609,7 +633,14 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
         for acc in accepted:
             if acc[1].label in ("Pedestrian", "Cyclist"):
                 continue
-            if _inside(acc[1], cp[:, :2], 0.3).mean() > 0.5:
+            inside = _inside(acc[1], cp[:, :2], 0.3).mean() > 0.5
+            if (not inside and options.merge_reach and len(idx) < options.min_points
+                    and acc[1].label in ("Car", "Van") and len(acc[0]) < options.merge_reach_points):
+                # a sparse vehicle's completion chose one growth direction; a fragment too small
+                # to be an object that lies within the class length of its points along its
+                # axis, on the other side, is more of that vehicle (the union must still be one)
+                inside = _in_reach(acc[1], pts[acc[0], :2], cp[:, :2]).mean() > 0.5
+            if inside:
                 union = np.concatenate([acc[0], idx])
                 box = _box_from_cluster(pts[union], float(np.median(ground[union])), sensor_xy,
                                         options, free)
@@ -635,6 +666,20 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
 
 
 _MAX_VISIBLE = {"Car": (5.3, 2.15), "Van": (6.0, 2.4), "Truck": (14.0, 2.8)}
+
+
+def _in_reach(box: Box3D, own_xy: np.ndarray, pts_xy: np.ndarray, margin: float = 0.3) -> np.ndarray:
+    """Points within every placement of the box along its axis that still holds its own points
+    (``own_xy``): from the box's length beyond its points' far end to beyond their near end;
+    across the axis the box's width (+ ``margin``)."""
+    c, s = np.cos(box.yaw), np.sin(box.yaw)
+    ou = own_xy[:, 0] * c + own_xy[:, 1] * s
+    spare = max(float(box.size_lwh[0]) - float(np.ptp(ou)), 0.0)
+    d = pts_xy - box.center_xyz[:2]
+    v = -d[:, 0] * s + d[:, 1] * c
+    u = pts_xy[:, 0] * c + pts_xy[:, 1] * s
+    return ((u >= ou.min() - spare - margin) & (u <= ou.max() + spare + margin)
+            & (np.abs(v) <= box.size_lwh[1] / 2 + margin))
 
 
 def _plausible_union(before: Box3D, after: Box3D) -> bool:
@@ -802,21 +847,30 @@ def _refit_sparse(found: list[tuple[Box3D, bool]], sensor_xy: np.ndarray, option
     ``weak_points`` points and a heading within ``refit_sparse_max_deg`` of a road direction
     is fitted again on its points with that heading alone: extent, completion and free-space
     choice then follow from the right axes (rotating the finished box would not)."""
-    well = [b for b, _ in found if b.label in _VEHICLES and b.extra.get("num_points", 0) >= strong_points]
-    strong = np.array([b.yaw for b in well])
+    well = [(b, st) for b, st in found if b.label in _VEHICLES and b.extra.get("num_points", 0) >= strong_points]
+    strong = np.array([b.yaw for b, _ in well])
     if len(strong) == 0:
         return found
-    strong_xy = np.array([b.center_xyz[:2] for b in well])
+    strong_xy = np.array([b.center_xyz[:2] for b, _ in well])
+    strong_static = np.array([st for _, st in well])
     out = []
     for b, static in found:
         cl = b.extra.get("_cluster")
         if cl is None or b.label not in _VEHICLES or b.extra.get("num_points", 0) >= weak_points:
             out.append((b, static))
             continue
+        if not static and min(b.extra.get("visible_lw", (0.0, 0.0))) >= options.refit_sparse_max_width:
+            # a moving (not mapped) vehicle whose footprint is this wide on both axes has two
+            # real sides of its own: a car crossing in front of a queue lies on the queue's axis
+            # line but across it. Parked (map) vehicles stand in rows: they always take the row's.
+            out.append((b, static))
+            continue
         axis = None
         off = b.center_xyz[:2] - strong_xy
         near = (np.linalg.norm(off, axis=1)
                 if options.refit_sparse_radius > 0 else np.full(len(strong), np.inf))
+        if options.refit_same_kind:
+            near = np.where(strong_static == static, near, np.inf)
         if options.refit_sparse_lateral > 0:
             # the same lane or parking row: beside the neighbour's axis line, not across it
             lateral = np.abs(off[:, 1] * np.cos(strong) - off[:, 0] * np.sin(strong))
@@ -846,6 +900,25 @@ def _refit_sparse(found: list[tuple[Box3D, bool]], sensor_xy: np.ndarray, option
         if "background_fraction" in b.extra:
             nb.extra["background_fraction"] = b.extra["background_fraction"]
         out.append((nb, static))
+    return out
+
+
+def _drop_static_duplicates(boxes: list[Box3D], max_iou: float = 0.1) -> list[Box3D]:
+    """Static (map-point) boxes that overlap a moving (foreground) vehicle box are dropped:
+    the lowest points of a passing vehicle fall within a voxel of the mapped road or kerb and
+    cluster on their own; they are the same vehicle, not a parked one beside it."""
+    moving = [b for b in boxes if not b.extra.get("static") and b.label in _VEHICLES]
+    if not moving or not any(b.extra.get("static") for b in boxes):
+        return boxes
+    from .boxes import boxes_to_array
+    from .iou import bev_iou
+
+    ref = boxes_to_array(moving)
+    out = []
+    for b in boxes:
+        if b.extra.get("static") and float(bev_iou(boxes_to_array([b]), ref).max()) > max_iou:
+            continue
+        out.append(b)
     return out
 
 
@@ -936,7 +1009,7 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
         # the fraction of map points is kept in ``extra["background_fraction"]``
         found = [(box, False) for box in _cluster_boxes(pm, ground, sensor_xy, options, free, bg)]
     if options.align_sparse and (options.refit_sparse_max_deg > 0 or options.refit_sparse_radius > 0):
-        found = _refit_sparse(found, sensor_xy, options, free)
+        found = _refit_sparse(found, sensor_xy, options, free, weak_points=options.refit_sparse_points)
     for box, static in found:
         box.extra.pop("_cluster", None)
         if static and not _static_vehicle(box, options.static_min_visible):
@@ -944,6 +1017,7 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
         scale = options.static_score_scale if static else 1.0
         boxes.append(replace(box, score=box.score * scale, frame_id="map",
                              extra={**box.extra, "static": static}))
+    boxes = _drop_static_duplicates(boxes)
     if options.align_sparse:
         boxes = align_sparse_boxes(boxes)
     if options.output_frame == "sensor":
@@ -975,6 +1049,10 @@ class TrackOptions:
     sparse_score: float = 0.8      # score floor of a sparse detection: x the track's best
     velocity_smoothing: float = 0.5
     max_speed: float = 25.0        # a velocity estimate faster than this is a mismatch
+    motion_min_speed: float = 3.0  # > 0: a track this fast (m/s, after motion_min_hits
+    motion_min_hits: int = 3       # well-seen boxes) arbitrates between a box and the track
+    motion_max_deg: float = 30.0   # that disagree on the heading: more than this across the
+                                   # motion (mod 180) is a wrong fit
 
 
 def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] | None = None,
@@ -990,7 +1068,10 @@ def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] |
     of well-seen boxes, class, size and heading from the best-seen one); a sparse detection is
     replaced by the track's box at the predicted position, moved the least so that its points'
     centroid lies inside; a confirmed track with no detection coasts for ``max_coast`` frames
-    at a reduced score. Pedestrians and cyclists pass through untouched.
+    at a reduced score. Once a track's motion is measured (``motion_*``), a detection whose
+    heading disagrees with the track's is sparse, whatever its point count, when the motion
+    runs along the track's heading and across the detection's (cars move along their body
+    axis). Pedestrians and cyclists pass through untouched.
 
     ``T_track_frame[i]`` maps frame ``i``'s boxes into a frame fixed to the ground with z up
     (the level map frame); ``None``: the boxes' own frame is such a frame already."""
@@ -1031,6 +1112,15 @@ def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] |
             agrees = (turn < np.radians(options.max_turn_deg)
                       and np.linalg.norm(b.center_xyz[:2] - tr["pred"][:2]) < options.max_jump)
             well = n >= options.well_seen_points or (n >= options.well_seen_ratio * tr["best_n"] and agrees)
+            vel_yaw = _velocity_heading(tr, options)
+            if vel_yaw is not None and _axis_diff(b.yaw, tr["yaw"]) > np.radians(options.max_turn_deg):
+                # the box and the track disagree on the heading: the track's motion arbitrates
+                # (a car moves along its body axis). A box across the motion while the track's
+                # heading lies along it is a wrong fit (a car's front taken for its side, a car
+                # half in the blind cone under the mast), however many points it has.
+                lim = np.radians(options.motion_max_deg)
+                if _axis_diff(tr["yaw"], vel_yaw) <= lim < _axis_diff(b.yaw, vel_yaw):
+                    well = False
             tr["hits"] += 1
             tr["miss"] = 0
             if well:
@@ -1081,6 +1171,22 @@ def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] |
             next_id += 1
         out.append(Detections(det.stamp_ns, det.frame_id, new_boxes))
     return out
+
+
+def _axis_diff(a: float, b: float) -> float:
+    """Angle between two headings as axes (mod 180 deg), in [0, pi/2]."""
+    return float(abs(np.angle(np.exp(2j * (a - b))))) / 2
+
+
+def _velocity_heading(tr: dict, options: TrackOptions) -> float | None:
+    """Direction of a track's motion once it is measured (enough well-seen updates, fast
+    enough that box jitter cannot fake it); ``None`` otherwise."""
+    if options.motion_min_speed <= 0 or tr["well_hits"] < options.motion_min_hits:
+        return None
+    v = tr["vel"]
+    if float(np.hypot(v[0], v[1])) < options.motion_min_speed:
+        return None
+    return float(np.arctan2(v[1], v[0]))
 
 
 def _shift_inside(centre_xy: np.ndarray, yaw: float, size_lwh: np.ndarray, point_xy: np.ndarray,
