@@ -11,7 +11,11 @@
    distance to its best plane) in the input scans and in the map.
 
 Run: ``.venv/bin/python bench/bench_build_map.py [--frames 300] [--skip-sim]``. Prints one table;
-``--json FILE`` also writes the figures.
+``--json FILE`` also writes the figures. ``--seeds 0,1,2,3,4,5`` runs section 1 on each seed
+(held-out check) and prints one row per seed (ATE, rotation, kept/skipped, fps, worst pose
+error and the skipped frames' reasons); ``--vehicle-only`` leaves out sections 2 and 3;
+``--cache DIR`` keeps the simulated scans as ``.npz`` (no pickle) so that reruns skip the
+simulator.
 """
 
 from __future__ import annotations
@@ -61,6 +65,57 @@ def _set_threads(n: int) -> None:
     import numba
 
     numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+
+
+def _cached_vehicle_scans(seed: int, frames: int, cache: Path | None):
+    """(scans, ground truth) of the vehicle rig, from ``cache`` when it holds them."""
+    from v2imap.scan import Scan
+    from v2imap.trajectory import Trajectory
+
+    f = None if cache is None else cache / f"vehicle_{seed}_{frames}.npz"
+    if f is not None and f.is_file():
+        with np.load(f, allow_pickle=False) as z:
+            scans = [Scan(z[f"s{k}_p"], int(z["stamps"][k]), "vehicle_lidar",
+                          {n: z[f"s{k}_{n}"] for n in ("intensity", "ring", "time_offset_ns")
+                           if f"s{k}_{n}" in z})
+                     for k in range(int(z["n"]))]
+            return scans, Trajectory(z["gt_stamps"], z["gt_T"])
+    _, scans, gt = simulate_rig_scans(seed, frames, "vehicle")
+    if f is not None:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        d = {"n": np.array(len(scans)), "stamps": np.array([s.stamp_ns for s in scans], dtype=np.int64),
+             "gt_stamps": gt.stamps_ns, "gt_T": gt.T_world_sensor}
+        for k, s in enumerate(scans):
+            d[f"s{k}_p"] = s.points_xyz
+            d.update({f"s{k}_{n}": v for n, v in s.fields.items()})
+        np.savez(f, **d)
+    return scans, gt
+
+
+def bench_vehicle_trajectory(frames: int, seed: int, cache: Path | None = None) -> dict:
+    """Trajectory figures only (no map scoring): one row of the held-out seed table."""
+    from v2imap.maps.builder import BuildMapAborted
+    from v2imap.maps.trajectory_eval import evaluate_trajectory
+
+    scans, gt = _cached_vehicle_scans(seed, frames, cache)
+    b = MapBuilder(BuildMapOptions(), T_map_first=gt.T_world_sensor[0])
+    aborted = ""
+    t = time.perf_counter()
+    try:
+        for s in scans:
+            b.add_scan(s)
+        b.finish()
+    except BuildMapAborted as exc:
+        aborted = str(exc)
+    fps = len(b.rows) / (time.perf_counter() - t)
+    res = b.result()
+    e = evaluate_trajectory(res.trajectory, gt)
+    worst = float(np.max(e.ape_translation_m)) if len(e.ape_translation_m) else float("nan")
+    return {"seed": seed, "frames": frames, "ate_rmse_m": float(e.ape_translation["rmse"]),
+            "are_rmse_deg": float(e.ape_rotation_deg["rmse"]), "worst_m": worst,
+            "kept": res.stats["kept"], "skipped": res.stats["skipped"], "fps": fps,
+            "skipped_reasons": "; ".join(f"{r['frame']}: {r['reason']}" for r in res.skipped),
+            "aborted": aborted}
 
 
 def bench_vehicle(frames: int, seed: int) -> dict:
@@ -174,11 +229,33 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--skip-sim", action="store_true")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--seeds", default=None, help="comma-separated seeds for the held-out table")
+    ap.add_argument("--vehicle-only", action="store_true")
+    ap.add_argument("--cache", default=None, help="folder for .npz copies of the simulated scans")
     args = ap.parse_args()
     import tempfile
 
     results: dict = {}
-    if not args.skip_sim:
+    if args.seeds:
+        from rich.console import Console
+        from rich.table import Table
+
+        cache = Path(args.cache) if args.cache else None
+        rows = [bench_vehicle_trajectory(args.frames, int(s), cache) for s in args.seeds.split(",")]
+        results["vehicle_seeds"] = rows
+        t = Table(title=f"moving VLP-16, {args.frames} frames (goal: ATE <= 5 cm, rot <= 0.1 deg)")
+        for c in ("seed", "ATE cm", "rot deg", "worst cm", "kept/skipped", "fps", "skipped / aborted"):
+            t.add_column(c)
+        for r in rows:
+            t.add_row(str(r["seed"]), f"{100 * r['ate_rmse_m']:.2f}", f"{r['are_rmse_deg']:.4f}",
+                      f"{100 * r['worst_m']:.1f}", f"{r['kept']}/{r['skipped']}", f"{r['fps']:.1f}",
+                      (r["skipped_reasons"] + " " + r["aborted"]).strip()[:80])
+        Console().print(t)
+        if args.vehicle_only:
+            if args.json:
+                Path(args.json).write_text(json.dumps(results, indent=2, default=float))
+            return
+    if not args.skip_sim and not args.vehicle_only:
         results["vehicle"] = bench_vehicle(args.frames, args.seed)
         print("vehicle", json.dumps(results["vehicle"], default=float))
         results["roadside"] = bench_roadside(args.frames, args.seed)

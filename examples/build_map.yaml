@@ -3,12 +3,14 @@
 voxel: 0.2                 # map voxel (m): one point, the centroid, per static voxel
 registration_voxel: 0.4    # scans are downsampled to this before NDT (m)
 max_source_points: 6000    # cap of NDT source points per frame
+moving_registration_voxel: 0.2   # a moving sensor's frames: finer NDT source (forward bias)
+moving_max_source_points: 12000
 resolution: 1.0            # finest NDT cell (m)
 coarse_to_fine: [2.0]      # coarser NDT levels run first for a moving sensor
 mode: auto                 # auto | static (roadside mast) | moving (vehicle)
 min_range_m: 1.0
 max_range_m: 100.0
-keyframe_distance_m: 1.0   # a moving sensor adds a keyframe to the NDT target every metre...
+keyframe_distance_m: 0.3   # a moving sensor adds a keyframe to the NDT target every 0.3 m...
 keyframe_rotation_deg: 10.0  # ...or every 10 degrees
 static_keyframe_every: 10  # a static sensor densifies its target with every 10th frame...
 static_keyframes: 5        # ...five times
@@ -18,6 +20,9 @@ max_jump_m: 1.0            # jump from the prediction (moving sensor),
 max_jump_deg: 5.0
 static_max_jump_m: 0.3     # jump from the reference pose (static sensor)
 static_max_jump_deg: 2.0
+ground_cell_m: 2.0         # ground levelling: frame vs map mean heights in 2 m columns,
+ground_max_spread_m: 0.02  # flat in both (height spread),
+ground_max_offset_m: 0.05  # and within 5 cm of each other
 max_consecutive_failures: 10   # this many skipped frames in a row stop the run (map saved)
 checkpoint_every: 50       # frames between checkpoints (--resume continues from the last)
 dynamic:                   # moving-object removal

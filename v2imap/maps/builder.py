@@ -98,6 +98,7 @@ class BuildMapOptions:
     voxel: map voxel edge (m): the map holds one point (the centroid) per static voxel.
     registration_voxel: downsampling of each scan before NDT (m); None = ``voxel``.
     max_source_points: cap of NDT source points (even stride subsample); 0 = no cap.
+    moving_registration_voxel / moving_max_source_points: the same for a moving sensor.
     resolution / coarse_to_fine: NDT cell sizes (m), finest last-run / coarser first.
     mode: ``auto`` | ``static`` | ``moving`` sensor.
     min_range_m / max_range_m: range crop of every scan (sensor frame).
@@ -106,6 +107,11 @@ class BuildMapOptions:
     voxel: float = 0.2
     registration_voxel: float | None = 0.4
     max_source_points: int = 6000
+    # a moving sensor's source, finer: NDT against a map built from past viewpoints only has
+    # a bias along the travel direction that a sparse source makes worse (seed 2, 300 frames:
+    # 0.4 m / 6000 points 4.5 cm ATE, 0.2 m 3.6 cm); None = registration_voxel
+    moving_registration_voxel: float | None = 0.2
+    moving_max_source_points: int = 12000
     resolution: float = 1.0
     coarse_to_fine: tuple[float, ...] = (2.0,)
     # a static sensor's prediction is within millimetres: no coarse level needed
@@ -119,7 +125,10 @@ class BuildMapOptions:
     max_range_m: float = 100.0
     min_points: int = 200
     # keyframes
-    keyframe_distance_m: float = 1.0
+    # every ~0.3 m: a frame registered against a map whose nearest view is 1.5 m behind is
+    # biased forward by ~6 mm, against one 0.5 m behind by ~3 mm (exact poses, seed 2); the bias
+    # is what accumulates into drift (seed 2: ATE 3.6 cm at 1 m keyframes, 2.3 cm at 0.3 m)
+    keyframe_distance_m: float = 0.3
     keyframe_rotation_deg: float = 10.0
     static_keyframe_every: int = 10
     static_keyframes: int = 5
@@ -133,6 +142,12 @@ class BuildMapOptions:
     ground_max_correction_deg: float = 1.0
     ground_max_shift_m: float = 0.2
     ground_min_hits: int = 1
+    # columns (m) in which the frame's and the map's ground heights are compared, the largest
+    # height spread (m) of a column that counts as flat ground (a curb or a wheel is not), and
+    # how far (m) from the frame's ground height map voxels still count as that ground
+    ground_cell_m: float = 2.0
+    ground_max_spread_m: float = 0.02
+    ground_max_offset_m: float = 0.05
     # level the second frame on the held-back reference sweep's ground
     ground_on_reference: bool = True
     # motion
@@ -175,8 +190,12 @@ class BuildMapOptions:
     def __post_init__(self) -> None:
         if not (self.voxel > 0 and math.isfinite(self.voxel)):
             raise UsageError(f"--voxel must be a positive number of metres, got {self.voxel}")
-        if self.registration_voxel is not None and not self.registration_voxel > 0:
-            raise UsageError(f"registration_voxel must be > 0 m, got {self.registration_voxel}")
+        for name in ("registration_voxel", "moving_registration_voxel"):
+            val = getattr(self, name)
+            if val is not None and not val > 0:
+                raise UsageError(f"{name} must be > 0 m, got {val}")
+        if not self.ground_cell_m > 0 or not self.ground_max_spread_m > 0 or not self.ground_max_offset_m > 0:
+            raise UsageError("ground_cell_m, ground_max_spread_m and ground_max_offset_m must be > 0 m")
         if not (self.resolution > 0 and math.isfinite(self.resolution)):
             raise UsageError(f"--resolution must be a positive number of metres, got {self.resolution}")
         if self.mode not in MODES:
@@ -356,6 +375,12 @@ def _combine_planar(T_xy: np.ndarray, T_z: np.ndarray) -> np.ndarray:
     out[:3, :3] = Rotation.from_euler("ZYX", [ypr_xy[0], ypr_z[1], ypr_z[2]]).as_matrix()
     out[:3, 3] = [T_xy[0, 3], T_xy[1, 3], T_z[2, 3]]
     return out
+
+
+def _cell_keys(points: np.ndarray, cell: float) -> np.ndarray:
+    """One int64 key per ``cell`` x ``cell`` m column (x, y) of the points."""
+    ij = np.floor(points[:, :2] / cell).astype(np.int64) + (1 << 30)
+    return (ij[:, 0] << 31) | ij[:, 1]
 
 
 def _pose_delta(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
@@ -551,11 +576,15 @@ class MapBuilder:
         self.consecutive_failures += 1
         return row
 
-    def _source(self, pts: np.ndarray) -> np.ndarray:
+    def _source(self, pts: np.ndarray, moving: bool = False) -> np.ndarray:
         opts = self.options
         rv = opts.registration_voxel or opts.voxel
+        cap = opts.max_source_points
+        if moving:
+            rv = opts.moving_registration_voxel or rv
+            cap = opts.moving_max_source_points
         src, _ = voxel_centroids(pts, rv)
-        return np.ascontiguousarray(_stride(src, opts.max_source_points))
+        return np.ascontiguousarray(_stride(src, cap))
 
     def _can_deskew(self, scan: Scan, seg: _Segment) -> bool:
         return (self.options.deskew and seg.mode != "static"
@@ -622,13 +651,18 @@ class MapBuilder:
         T_struct = None
         ground = ground_mask(pts) if ground_first else None
         if ground is not None and (~ground).sum() >= 100:
-            r1 = ndt_align(self._source(pts[~ground]), self.ndt_map, init_T_target_source=T,
+            r1 = ndt_align(self._source(pts[~ground], moving=True), self.ndt_map, init_T_target_source=T,
                            options=self._ndt_options if coarse else self._ndt_options_static)
             its += r1.iterations
             if self._usable(r1):
-                T = r1.T_target_source
-                T_struct = T
-        r2 = ndt_align(self._source(pts), self.ndt_map, init_T_target_source=T,
+                # only x, y and heading come from this stage: without the ground, what is left
+                # (facades, poles, trunks) is mostly vertical and leaves height, roll and pitch
+                # nearly unconstrained — where the structure thins out (the end of a street)
+                # it let the height wander by 0.5 m, more than the all-points stage below can
+                # pull back at 1 m cells (seed 2's abort near frame 290)
+                T_struct = r1.T_target_source
+                T = _combine_planar(T_struct, T_init)
+        r2 = ndt_align(self._source(pts, moving=True), self.ndt_map, init_T_target_source=T,
                        options=self._ndt_options_static)
         r2.iterations += its
         if planar_from_structure and T_struct is not None and self._usable(r2):
@@ -637,13 +671,35 @@ class MapBuilder:
 
     def _ground_correction(self, pts_sensor: np.ndarray, T: np.ndarray,
                            occupancy: VoxelOccupancy | None = None) -> np.ndarray:
-        """Level the frame on the map's ground. Each ground point of the frame is paired with
-        the map voxel at the same place; the vertical offsets between the two, fitted as a
-        plane ``dz = a x + b y + c`` (robustly), are the small tilt and lift that put the frame
-        onto the map's ground. Sparse multi-beam LiDARs give NDT a small systematic pitch error
-        (beam lines on facades) that otherwise accumulates into height drift. Pairing point by
-        point makes road, curbs and sidewalks cancel out. Returns the corrected T (unchanged
-        where the map has too little ground there)."""
+        """Level the frame on the map's ground (:meth:`_ground_step`, repeated once: which
+        columns count as the same ground depends on the pose, so a start a few centimetres or
+        0.1 deg off needs a second look). Returns the corrected T."""
+        T1 = self._ground_step(pts_sensor, T, occupancy)
+        if T1 is T:
+            return T
+        d_m, d_deg = _pose_delta(T, T1)
+        if d_m < 1e-3 and d_deg < 2e-3:
+            return T1
+        return self._ground_step(pts_sensor, T1, occupancy)
+
+    def _ground_step(self, pts_sensor: np.ndarray, T: np.ndarray,
+                     occupancy: VoxelOccupancy | None = None) -> np.ndarray:
+        """Level the frame on the map's ground. The frame's ground points and the map's voxel
+        centroids near them are gathered in ``ground_cell_m`` columns; in each column seen by
+        both and flat in both (height spread under ``ground_max_spread_m``: no curb, no car
+        bottom), the map's mean ground height minus the frame's is one offset. The offsets,
+        fitted as a plane ``dz = a x + b y + c`` (robustly), are the small tilt and lift that
+        put the frame onto the map's ground. Sparse multi-beam LiDARs give NDT a small
+        systematic pitch error (beam lines on facades) that otherwise accumulates into height
+        drift.
+
+        Why columns and not point-to-voxel pairs: a sparse LiDAR samples the ground in rings
+        around itself, and a sweep taken half a metre further on has its rings elsewhere; a
+        frame point then rarely finds the map's ground in its own 0.2 m voxel, and the pairs it
+        finds one voxel up or down (a curb face, a wheel) are biased by centimetres, front and
+        back in opposite directions — a systematic pitch of ~0.06 deg measured from the exact
+        pose. Means over a column compare the same patch of surface whatever the sampling.
+        Returns the corrected T (unchanged where the map has too little ground there)."""
         opts = self.options
         occ = self.occupancy if occupancy is None else occupancy
         r_xy = np.hypot(pts_sensor[:, 0], pts_sensor[:, 1])
@@ -651,36 +707,64 @@ class MapBuilder:
         if g.sum() < 200 or len(occ) == 0:
             return T
         src = self._to_local(pts_sensor[g], T)
+        c0 = T[:3, 3]
+        cell = opts.ground_cell_m
+        off = opts.ground_max_offset_m
+        # the frame's columns: mean height, spread, mean position
+        fkey = _cell_keys(src, cell)
+        fu, finv, fcnt = np.unique(fkey, return_inverse=True, return_counts=True)
+        nf = len(fu)
+        fz = np.bincount(finv, src[:, 2], nf) / fcnt
+        fzz = np.bincount(finv, src[:, 2] ** 2, nf) / fcnt
+        fsd = np.sqrt(np.maximum(fzz - fz ** 2, 0.0))
+        fx = np.bincount(finv, src[:, 0], nf) / fcnt
+        fy = np.bincount(finv, src[:, 1], nf) / fcnt
+        # the map's voxels in the same columns within ``off`` of the frame's ground height
+        # there, found by probing the voxel grid (cost by the frame, not by the map's size)
         v = occ.voxel
-        cen = None
-        best_dz = np.full(len(src), np.inf)
-        for off in (-v, 0.0, v):
-            idx = occ.lookup(src + [0.0, 0.0, off])
-            ok = idx >= 0
-            if not ok.any():
-                continue
-            if cen is None:
-                cen = occ.centroids()
-            dz = np.full(len(src), np.inf)
-            dz[ok] = cen[idx[ok], 2] - src[ok, 2]
-            better = np.abs(dz) < np.abs(best_dz)
-            best_dz[better] = dz[better]
-        ok = np.abs(best_dz) < 0.15
-        if ok.sum() < 200:
+        ij = np.floor(src[:, :2] / cell).astype(np.int64)
+        col_ij = np.zeros((nf, 2), dtype=np.int64)
+        col_ij[finv] = ij
+        nxy = max(1, int(math.ceil(cell / v - 1e-9)))
+        nzl = max(2, int(math.ceil(2 * off / v - 1e-9)) + 1)
+        g1 = (np.arange(nxy) + 0.5) * (cell / nxy)
+        gx, gy, gz = np.meshgrid(g1, g1, np.linspace(-off, off, nzl), indexing="ij")
+        probe = np.column_stack([gx.ravel(), gy.ravel(), gz.ravel()])
+        q = np.empty((nf, len(probe), 3))
+        q[:, :, 0] = (col_ij[:, 0] * cell)[:, None] + probe[None, :, 0]
+        q[:, :, 1] = (col_ij[:, 1] * cell)[:, None] + probe[None, :, 1]
+        q[:, :, 2] = fz[:, None] + probe[None, :, 2]
+        idx = occ.lookup(q.reshape(-1, 3))
+        col = np.repeat(np.arange(nf), len(probe))
+        hit = idx >= 0
+        pairs = np.unique(col[hit] * (len(occ) + 1) + idx[hit])
+        pos, vid = pairs // (len(occ) + 1), pairs % (len(occ) + 1)
+        mz = occ.sum_xyz[vid, 2] / np.maximum(occ.count[vid], 1)
+        close = np.abs(mz - fz[pos]) < off
+        pos, mz = pos[close], mz[close]
+        mcnt = np.bincount(pos, minlength=nf).astype(np.float64)
+        msum = np.bincount(pos, mz, nf)
+        msq = np.bincount(pos, mz ** 2, nf)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mzm = msum / mcnt
+            msd = np.sqrt(np.maximum(msq / mcnt - mzm ** 2, 0.0))
+        ok = ((mcnt >= 3) & (fcnt >= 3) & (fsd < opts.ground_max_spread_m)
+              & (msd < opts.ground_max_spread_m))
+        if ok.sum() < 20:
             return T
-        x, y, dz = src[ok, 0], src[ok, 1], best_dz[ok]
+        x, y, dz = fx[ok], fy[ok], (mzm - fz)[ok]
+        w = np.sqrt(np.minimum(fcnt[ok], mcnt[ok]))
         keep = np.ones(len(dz), dtype=bool)
         coef = np.zeros(3)
         for _ in range(4):
-            if keep.sum() < 100:
+            if keep.sum() < 10:
                 return T
-            A = np.column_stack([x[keep], y[keep], np.ones(int(keep.sum()))])
-            coef, *_ = np.linalg.lstsq(A, dz[keep], rcond=None)
+            A = np.column_stack([x[keep], y[keep], np.ones(int(keep.sum()))]) * w[keep, None]
+            coef, *_ = np.linalg.lstsq(A, dz[keep] * w[keep], rcond=None)
             res = dz - (coef[0] * x + coef[1] * y + coef[2])
             mad = float(np.median(np.abs(res[keep])))
-            keep = np.abs(res) < max(0.02, 3.0 * 1.4826 * mad)
+            keep = np.abs(res) < max(0.01, 3.0 * 1.4826 * mad)
         a, b, c = (float(t) for t in coef)
-        c0 = T[:3, 3]
         # a point p moves by theta x (p - c0): dz = theta_x (y - y0) - theta_y (x - x0)
         theta = np.array([b, -a, 0.0])
         ang = float(np.linalg.norm(theta))

@@ -106,9 +106,12 @@ def ghost_mask(points_world: np.ndarray, scn, *, floor_margin: float = 0.1, subs
     return inside
 
 
-def simulate_rig_scans(seed: int, frames: int, rig: str = "roadside"):
+def simulate_rig_scans(seed: int, frames: int, rig: str = "roadside", *, first: int = 0,
+                       last: int | None = None):
     """(scenario, scans, ground-truth Trajectory) of one rig, straight from the simulator (no
-    bag): the roadside HDL-32E or the vehicle VLP-16 (swept, ego body left out)."""
+    bag): the roadside HDL-32E or the vehicle VLP-16 (swept, ego body left out). ``first`` /
+    ``last``: only the frames ``first..last-1`` of the ``frames``-long recording (a late part
+    of a long drive without simulating all of it; its sensor noise differs from the full run's)."""
     from ..sim.lidar import simulate_scan
     from ..sim.traffic import build_scenario
     from ..trajectory import Trajectory
@@ -118,13 +121,14 @@ def simulate_rig_scans(seed: int, frames: int, rig: str = "roadside"):
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 991]))
     exclude = (scn.ego.track_id,) if rig == "vehicle" else ()
     scans, poses = [], []
-    for st in (int(s) for s in scn.stamps_ns):
+    stamps = scn.stamps_ns[first:last]
+    for st in (int(s) for s in stamps):
         T0 = scn.T_world_lidar(rig, st)
         T1 = scn.T_world_lidar(rig, st + model.period_ns) if rig == "vehicle" else None
         scans.append(simulate_scan(scn.scene_at(st, exclude_track_ids=exclude), T0, model, rng,
                                    stamp_ns=st, T_world_lidar_end=T1, frame_id=f"{rig}_lidar"))
         poses.append(T0)
-    return scn, scans, Trajectory(scn.stamps_ns, np.stack(poses))
+    return scn, scans, Trajectory(np.asarray(stamps), np.stack(poses))
 
 
 def map_quality(points_world: np.ndarray, scn, trajectory, gt_trajectory, *,
