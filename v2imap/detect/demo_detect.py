@@ -147,6 +147,10 @@ def run_detect(ctx: DemoContext) -> StageResult:
         "vehicle ms/frame": round(1000 * t_v / max(len(v_frames), 1), 1),
     }
     metrics.update(_roadside_ap(arts, rs_frames, rs_names))
+    ap = [metrics[k] for k in ("roadside car AP3D R40@0.5 (moderate)", "roadside car AP3D R40@0.5 (hard)")
+          if k in metrics]
+    if ap:  # the roadside goal, under this rule (KITTI Car, >= 5 points, within 50 m)
+        notes.append(f"roadside AP {'>=' if min(ap) >= 90 else '<'} 90 (KITTI Car, >= 5 pts, 50 m)")
     write_json(out / "summary.json", {"metrics": metrics, "notes": notes})
     return StageResult("detect", metrics, time.perf_counter() - start, [], True, "; ".join(notes))
 

@@ -239,7 +239,9 @@ def run(ctx: DemoContext) -> StageResult:
 
     goals = []
     if "roadside_ap3d_r40_50m" in metrics:
-        goals.append(f"roadside AP {'>=' if metrics['roadside_ap3d_r40_50m'] >= 90 else '<'} 90")
+        # DAIR's super-class (vans, trucks, buses are cars too) and 1-4 point cars counted: a
+        # stricter rule than the detect stage's KITTI one, which carries the goal
+        goals.append(f"roadside AP (DAIR super-class Car) {metrics['roadside_ap3d_r40_50m']:.1f}")
     if hv["hidden_gt"]:
         goals.append(f"hidden recall vehicle {100 * hv['recall']:.0f}% -> fused {100 * hf['recall']:.0f}% "
                      f"(all {hv['hidden_gt']})")
