@@ -1053,6 +1053,11 @@ class TrackOptions:
     motion_min_hits: int = 3       # well-seen boxes) arbitrates between a box and the track
     motion_max_deg: float = 30.0   # that disagree on the heading: more than this across the
                                    # motion (mod 180) is a wrong fit
+    unmeasured_speed: float = 15.0  # m/s a track with no measured velocity may have moved, for
+    unmeasured_ratio: float = 0.8   # ... a box with >= this x the track's best points
+    static_still: bool = True      # boxes of map points (parked cars) give the track no velocity
+    heading_votes: bool = True     # sparse boxes with >= well_seen_ratio x the track's best
+                                   # points vote on its heading; a heading more of them agree on wins
 
 
 def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] | None = None,
@@ -1071,7 +1076,13 @@ def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] |
     at a reduced score. Once a track's motion is measured (``motion_*``), a detection whose
     heading disagrees with the track's is sparse, whatever its point count, when the motion
     runs along the track's heading and across the detection's (cars move along their body
-    axis). Pedestrians and cyclists pass through untouched.
+    axis). The track's heading is not bound to its first box: sparse detections about as well
+    seen as the track's best vote on it, and a heading that more of them agree on than on the
+    track's replaces it (``heading_votes``; the velocity from the wrong boxes is dropped too).
+    Until its velocity is measured, a track accepts a box about as well seen as its best as far
+    from its last position as ``unmeasured_speed`` allows; a box of map points (a parked car)
+    gives no velocity (``static_still``: its centres differ by fit jitter only). Pedestrians
+    and cyclists pass through untouched.
 
     ``T_track_frame[i]`` maps frame ``i``'s boxes into a frame fixed to the ground with z up
     (the level map frame); ``None``: the boxes' own frame is such a frame already."""
@@ -1109,9 +1120,17 @@ def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] |
             # a box fitted to a few points more than the track has seen is trusted only when it
             # agrees with the track (heading mod 180 deg, position against the prediction)
             turn = abs(np.angle(np.exp(2j * (b.yaw - tr["yaw"])))) / 2
+            # a track whose velocity is not measured yet (one well-seen box) predicts only its
+            # last position: a box about as well seen as the track's best may lie as far from it
+            # as a city speed allows (a weaker one, a fragment, would give a wrong velocity)
+            jump = options.max_jump
+            if (tr["well_hits"] < 2 and n >= options.unmeasured_ratio * tr["best_n"]
+                    and not (b.extra.get("static") and options.static_still)):
+                jump += options.unmeasured_speed * dt
             agrees = (turn < np.radians(options.max_turn_deg)
-                      and np.linalg.norm(b.center_xyz[:2] - tr["pred"][:2]) < options.max_jump)
+                      and np.linalg.norm(b.center_xyz[:2] - tr["pred"][:2]) < jump)
             well = n >= options.well_seen_points or (n >= options.well_seen_ratio * tr["best_n"] and agrees)
+            motion_veto = False
             vel_yaw = _velocity_heading(tr, options)
             if vel_yaw is not None and _axis_diff(b.yaw, tr["yaw"]) > np.radians(options.max_turn_deg):
                 # the box and the track disagree on the heading: the track's motion arbitrates
@@ -1121,19 +1140,46 @@ def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] |
                 lim = np.radians(options.motion_max_deg)
                 if _axis_diff(tr["yaw"], vel_yaw) <= lim < _axis_diff(b.yaw, vel_yaw):
                     well = False
+                    motion_veto = True
+            switch = False
+            if options.heading_votes and not motion_veto and n >= options.well_seen_ratio * tr["best_n"]:
+                # Sparse boxes about as well seen as the track's best vote on its heading: the
+                # track's first box may be the wrong fit (a car entering the view 25 deg off, then
+                # seen right in every later scan with as many points). When more comparable boxes
+                # agree on another heading than on the track's, that heading wins.
+                if _axis_diff(b.yaw, tr["yaw"]) <= np.radians(options.max_turn_deg):
+                    tr["support"] += 1
+                elif not well:
+                    if tr["alt"] is not None and _axis_diff(b.yaw, tr["alt"]) <= np.radians(options.max_turn_deg):
+                        tr["alt_n"] += 1
+                    else:
+                        tr["alt"], tr["alt_n"] = b.yaw, 1
+                    if tr["alt_n"] > tr["support"]:
+                        well = switch = True
             tr["hits"] += 1
             tr["miss"] = 0
             if well:
-                if tr["last_well"] is not None and dt > 0:
+                if switch:
+                    # the track's earlier boxes were the wrong fit: so is the velocity from them
+                    tr["vel"] = np.zeros(2)
+                    tr["well_hits"] = 0
+                elif tr["last_well"] is not None and dt > 0:
                     gap = (det.stamp_ns - tr["last_well"][1]) * 1e-9
                     v = (b.center_xyz[:2] - tr["last_well"][0]) / max(gap, 1e-3)
+                    if b.extra.get("static") and options.static_still:
+                        # a box of map points stands where the map saw it: a parked car, whose
+                        # box centres differ by fit jitter only (no velocity to measure)
+                        v = np.zeros(2)
                     if np.linalg.norm(v) <= options.max_speed:
                         a = options.velocity_smoothing if tr["well_hits"] > 1 else 1.0
                         tr["vel"] = (1 - a) * tr["vel"] + a * v
                 tr["well_hits"] += 1
                 tr["last_well"] = (b.center_xyz[:2].copy(), det.stamp_ns)
                 tr["centre"] = b.center_xyz.copy()
-                if n > tr["best_n"]:
+                if n > tr["best_n"] or switch:
+                    if switch or _axis_diff(b.yaw, tr["yaw"]) > np.radians(options.max_turn_deg):
+                        # a new heading starts its own count
+                        tr.update(support=tr["alt_n"] if switch else 1, alt=None, alt_n=0)
                     tr.update(best_n=n, size=b.size_lwh.copy(), yaw=b.yaw, label=b.label,
                               score=b.score)
                 result[veh_idx[i]] = det.boxes[veh_idx[i]]
@@ -1167,7 +1213,8 @@ def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] |
             tracks.append({"id": next_id, "centre": b.center_xyz.copy(), "pred": b.center_xyz.copy(),
                            "vel": np.zeros(2), "size": b.size_lwh.copy(), "yaw": b.yaw,
                            "label": b.label, "score": b.score, "best_n": n, "hits": 1,
-                           "well_hits": 1, "miss": 0, "last_well": (b.center_xyz[:2].copy(), det.stamp_ns)})
+                           "well_hits": 1, "miss": 0, "last_well": (b.center_xyz[:2].copy(), det.stamp_ns),
+                           "support": 1, "alt": None, "alt_n": 0})
             next_id += 1
         out.append(Detections(det.stamp_ns, det.frame_id, new_boxes))
     return out
