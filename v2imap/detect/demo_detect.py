@@ -167,16 +167,18 @@ def _roadside_ap(arts: dict, rs_frames, names: list[str]) -> dict:
         return {}
     gt = read_detection_folder(folder)
     by = dict(zip(gt.names, gt.frames, strict=True))
-    boxes_csv = _num_points(folder / "boxes.csv")
+    from .coop_truth import read_truth_table
+
+    truth = read_truth_table(folder / "boxes.csv").frames if (folder / "boxes.csv").is_file() else {}
     G, D = [], []
     for name, det in zip(names, rs_frames, strict=True):
         if name not in by:
             continue
         g = [b for b in by[name].boxes if np.linalg.norm(b.center_xyz[:2]) <= 50.0]
-        rows = boxes_csv.get(name, [])
+        rows = truth.get(name, (0, []))[1]
         for b in g:
-            near = [n for lab, xyz, n in rows
-                    if lab == b.label and np.linalg.norm(xyz - b.center_xyz) < 0.05]
+            near = [n for _, lab, xyz, n in rows
+                    if lab == b.label.lower() and np.linalg.norm(xyz - b.center_xyz) < 0.05]
             if near and near[0] < 5:
                 b.occlusion = 3
         d = [b for b in det.boxes if np.linalg.norm(b.center_xyz[:2]) <= 50.0]
@@ -193,25 +195,6 @@ def _roadside_ap(arts: dict, rs_frames, names: list[str]) -> dict:
     return {"roadside car AP3D R40@0.5 (moderate)": round(r40["moderate"], 2),
             "roadside car AP3D R40@0.5 (hard)": round(r40["hard"], 2),
             "roadside cars counted": res.num_gt["Car"]["hard"]}
-
-
-def _num_points(path: Path) -> dict:
-    """frame name -> [(label, centre, LiDAR points)] of the GT boxes, from the simulator's
-    boxes.csv."""
-    import csv
-
-    if not path.is_file():
-        return {}
-    out: dict = {}
-    with path.open(newline="") as fh:
-        for row in csv.DictReader(fh):
-            try:
-                xyz = np.array([float(row["x"]), float(row["y"]), float(row["z"])])
-                out.setdefault(f"{int(row['frame']):06d}", []).append(
-                    (row["label"], xyz, int(float(row.get("num_points") or 0))))
-            except (KeyError, TypeError, ValueError):
-                continue
-    return out
 
 
 def run_fuse(ctx: DemoContext) -> StageResult:
