@@ -30,7 +30,7 @@ __all__ = ["command"]
                    "report them, get --unconfirmed-scale (0 disables).")
 @click.option("--unconfirmed-scale", type=float, default=0.1, show_default=True)
 @click.option("--dedupe-iou", type=float, default=0.5, show_default=True, metavar="IOU",
-              help="Fused boxes of one super-class overlapping a higher-scored one by this BEV "
+              help="Fused boxes of one super-class overlapping a higher-scored one by more than this BEV "
                    "IoU are dropped as duplicates (1 keeps all).")
 @click.option("--roadside-only-scale", type=float, default=0.8, show_default=True,
               help="Score factor of roadside boxes the vehicle did not see itself.")

@@ -44,7 +44,7 @@ Chain per vehicle frame at stamp ``t_v``:
      chain the localizer validated), but dropped when its centre is farther than
      ``max_roadside_range`` from the vehicle;
    * one object, one box: a fused box overlapping a higher-scored fused box of its
-     super-class by ``dedupe_iou`` (0.5) BEV IoU or more is dropped (greedy NMS, as
+     super-class by more than ``dedupe_iou`` (0.5) BEV IoU is dropped (greedy NMS, as
      OpenCOOD's late fusion does): the roadside's duplicate boxes of one vehicle become a
      single box in the fused list.
 6. **bytes sent**: what the roadside transmits per frame, counted as DAIR-V2X does (8 bytes
@@ -237,16 +237,18 @@ def fuse_boxes(vehicle: list[Box3D], roadside: list[Box3D],
 
 def dedupe(boxes: list[Box3D], min_iou: float) -> list[Box3D]:
     """Greedy BEV non-maximum suppression within a super-class: a box whose footprint overlaps
-    a higher-scored kept box by ``min_iou`` or more is a second box of the same object."""
+    a higher-scored kept box by more than ``min_iou`` is a second box of the same object
+    (``min_iou`` 1 keeps all)."""
+    from .iou import bev_nms
+
     if len(boxes) < 2:
         return list(boxes)
-    order = sorted(range(len(boxes)), key=lambda k: -boxes[k].score)
-    iou = _bev_iou(boxes_to_array(boxes), boxes_to_array(boxes))
-    cls = [superclass(b.label) for b in boxes]
     kept: list[int] = []
-    for k in order:
-        if all(cls[k] != cls[m] or iou[k, m] < min_iou for m in kept):
-            kept.append(k)
+    for cls in {superclass(b.label) for b in boxes}:
+        idx = np.array([k for k, b in enumerate(boxes) if superclass(b.label) == cls])
+        sel = bev_nms(boxes_to_array([boxes[k] for k in idx]), np.array([boxes[k].score for k in idx]),
+                      min_iou)
+        kept.extend(int(k) for k in idx[sel])
     return [boxes[k] for k in sorted(kept)]
 
 

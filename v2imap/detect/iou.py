@@ -31,6 +31,7 @@ __all__ = [
     "bev_corners",
     "bev_intersection",
     "bev_iou",
+    "bev_nms",
     "iou_3d",
     "camera_bev_iou",
     "camera_iou_3d",
@@ -238,3 +239,23 @@ def box2d_iou(boxes_a: np.ndarray, boxes_b: np.ndarray, criterion: int = -1) -> 
         raise ValueError("criterion must be -1, 0 or 1")
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(inter > 0, inter / ua, 0.0)
+
+
+def bev_nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float,
+                max_keep: int | None = None) -> np.ndarray:
+    """Greedy rotated BEV non-maximum suppression: the indices kept, by descending score (stable
+    on ties); a box overlapping a kept one by more than ``iou_threshold`` is dropped."""
+    if len(boxes) == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(-scores, kind="stable")
+    iou = bev_iou(boxes[order], boxes[order])
+    suppressed = np.zeros(len(order), dtype=bool)
+    keep = []
+    for i in range(len(order)):
+        if suppressed[i]:
+            continue
+        keep.append(order[i])
+        if max_keep is not None and len(keep) >= max_keep:
+            break
+        suppressed |= iou[i] > iou_threshold
+    return np.asarray(keep, dtype=np.int64)

@@ -36,6 +36,7 @@ import numpy as np
 
 from ..errors import FormatError, InputError, ModelError
 from .boxes import Box3D, Detections
+from .iou import bev_nms as rotated_nms  # re-exported: the onnx detector's per-class NMS
 
 __all__ = [
     "AnchorSpec",
@@ -295,27 +296,6 @@ def decode_boxes(deltas: np.ndarray, anchors: np.ndarray, dir_labels: np.ndarray
                + np.pi * dir_labels)
     yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
     return np.stack([dx * d + xa, dy * d + ya, z, length, width, height, yaw], axis=1)
-
-
-def rotated_nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float,
-                max_keep: int | None = None) -> np.ndarray:
-    """Greedy rotated BEV NMS: indices kept, by descending score (stable on ties)."""
-    from .iou import bev_iou
-
-    if len(boxes) == 0:
-        return np.zeros(0, dtype=np.int64)
-    order = np.argsort(-scores, kind="stable")
-    iou = bev_iou(boxes[order], boxes[order])
-    suppressed = np.zeros(len(order), dtype=bool)
-    keep = []
-    for i in range(len(order)):
-        if suppressed[i]:
-            continue
-        keep.append(order[i])
-        if max_keep is not None and len(keep) >= max_keep:
-            break
-        suppressed |= iou[i] > iou_threshold
-    return np.asarray(keep, dtype=np.int64)
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
