@@ -122,6 +122,13 @@ class BackgroundOptions:
     refit_sparse_lateral: float = 3.0  # > 0: ... and within this of that vehicle's axis line
     merge_reach: bool = True         # fragments join a sparse vehicle box anywhere it could lie
     merge_reach_points: int = 40     # ... when it has fewer points than this
+    ring_link: bool = True           # pieces that are no object on their own (too few points,
+                                     # no class shape) join along the sensor's ray when within
+                                     # the gap between scan rings expected at their range
+    ring_spacing_deg: float = 1.33   # ... the sensor's vertical beam spacing (HDL-32E: 41.3/31)
+    ring_link_factor: float = 2.5    # ... radial gap allowed: this x range x spacing (a body
+                                     # panel inclined to the ray spreads the rings along it)
+    ring_link_lateral: float = 0.6   # ... and at most this far apart across the ray
     score_points: float = 15.0       # score = n / (n + score_points)
     use_kernels: bool = True         # numba kernels (False: the numpy twins)
     level_map: bool = True           # work in a ground-aligned frame (a map built from a tilted
@@ -609,7 +616,7 @@ def _inside(box: Box3D, pts_xy: np.ndarray, margin: float) -> np.ndarray:
 
 def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
                    options: BackgroundOptions, free: _FreeSpace | None = None,
-                   background: np.ndarray | None = None) -> list[Box3D]:
+                   background: np.ndarray | None = None, static: bool = False) -> list[Box3D]:
     """Cluster points, fit a box per cluster, and merge fragments into the box they lie in.
 
     A sparse sensor seen from above splits a car's roof into ring fragments more than a
@@ -622,6 +629,10 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
     order = np.argsort(labels, kind="stable")
     bounds = np.flatnonzero(np.diff(labels[order])) + 1
     clusters = [idx for idx in np.split(order, bounds) if len(idx) >= 2]
+    if options.ring_link:
+        clusters = _link_ring_pieces(clusters, pts, ground, sensor_xy, options, free,
+                                     singles=[idx for idx in np.split(order, bounds) if len(idx) == 1],
+                                     static=static)
     clusters.sort(key=lambda idx: (-len(idx), int(idx[0])))
     accepted: list[list] = []  # [point indices, box]
     for idx in clusters:
@@ -666,6 +677,95 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
 
 
 _MAX_VISIBLE = {"Car": (5.3, 2.15), "Van": (6.0, 2.4), "Truck": (14.0, 2.8)}
+
+
+def ring_gap(range_xy: np.ndarray, options: BackgroundOptions) -> np.ndarray:
+    """Largest radial gap between the hits of two adjacent scan rings on one vehicle body that
+    :func:`_link_ring_pieces` bridges: it grows with the range (a vertical beam spacing of
+    ``ring_spacing_deg`` is ``range x spacing`` metres apart there), never below the cluster
+    reach and never above a car's length."""
+    g = options.ring_link_factor * np.asarray(range_xy, dtype=np.float64) * np.radians(options.ring_spacing_deg)
+    reach = options.cluster_cell * (options.cluster_reach + 1)
+    return np.clip(g, reach, CLASS_PRIORS["Car"].length)
+
+
+def _visible_short(box: Box3D, options: BackgroundOptions) -> bool:
+    return max(box.extra["visible_lw"]) < options.static_min_visible
+
+
+def _link_ring_pieces(clusters: list[np.ndarray], pts: np.ndarray, ground: np.ndarray,
+                      sensor_xy: np.ndarray, options: BackgroundOptions, free: _FreeSpace | None,
+                      singles: list[np.ndarray] = (), static: bool = False) -> list[np.ndarray]:
+    """Join pieces of one far object that the fixed-cell clustering split between scan rings.
+
+    At range r two adjacent rings hit a car's body about r x (beam spacing) apart along the
+    ray, more than the clustering reach beyond ~20 m, so a sparse far car comes out as
+    fragments of 1-4 points and small clusters with no class shape. Pieces that are no object
+    on their own (fewer than ``min_points`` points, no box, or, among map points, a box
+    shorter than a parked vehicle's ``static_min_visible``) link when two of their points
+    lie on (about) one ray, within :func:`ring_gap` of each other in range and
+    ``ring_link_lateral`` across; a linked group replaces its pieces only if its union is one
+    vehicle (car or van box within the class's visible extents)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    # candidates first; whether a 5-39 point cluster has a box of its own (and so is no
+    # piece) is only asked of those that a link reaches (box fits are the cost here)
+    pieces, rest = [], []
+    for idx in list(clusters) + list(singles):
+        (rest if len(idx) >= options.merge_reach_points else pieces).append(idx)
+    if len(pieces) < 2:
+        return list(clusters)
+    owner = np.concatenate([np.full(len(idx), k) for k, idx in enumerate(pieces)])
+    pidx = np.concatenate(pieces)
+    d = pts[pidx, :2] - sensor_xy
+    r = np.linalg.norm(d, axis=1)
+    ray = d / np.maximum(r, 1e-9)[:, None]
+    gap = ring_gap(r, options)
+    pairs = cKDTree(pts[pidx, :2]).query_pairs(float(gap.max()) + options.ring_link_lateral,
+                                               output_type="ndarray")
+    if len(pairs) == 0:
+        return list(clusters)
+    a, b = pairs[:, 0], pairs[:, 1]
+    keep = owner[a] != owner[b]
+    a, b = a[keep], b[keep]
+    step = pts[pidx[b], :2] - pts[pidx[a], :2]
+    mean_ray = ray[a] + ray[b]
+    mean_ray /= np.maximum(np.linalg.norm(mean_ray, axis=1), 1e-9)[:, None]
+    along = np.abs(np.sum(step * mean_ray, axis=1))
+    across = np.abs(step[:, 0] * mean_ray[:, 1] - step[:, 1] * mean_ray[:, 0])
+    link = (along <= np.minimum(gap[a], gap[b])) & (across <= options.ring_link_lateral)
+    oa, ob = owner[a[link]], owner[b[link]]
+    n = len(pieces)
+    is_piece = np.ones(n, dtype=bool)
+    for k in np.unique(np.r_[oa, ob]):
+        idx = pieces[k]
+        if len(idx) >= options.min_points:
+            box = _box_from_cluster(pts[idx], float(np.median(ground[idx])), sensor_xy, options, free)
+            is_piece[k] = box is None or (static and _visible_short(box, options))
+    ok = is_piece[oa] & is_piece[ob]
+    if not ok.any():
+        return list(clusters)
+    graph = coo_matrix((np.ones(int(ok.sum())), (oa[ok], ob[ok])), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    out = list(rest)
+    for c in np.unique(comp):
+        members = np.flatnonzero(comp == c)
+        if len(members) > 1:
+            union = np.concatenate([pieces[k] for k in members])
+            if len(union) >= options.min_points:
+                box = _box_from_cluster(pts[union], float(np.median(ground[union])), sensor_xy,
+                                        options, free)
+                if box is not None and box.label in ("Car", "Van"):
+                    length, width = box.extra["visible_lw"]
+                    lmax, wmax = _MAX_VISIBLE[box.label]
+                    if (length <= lmax and width <= wmax
+                            and not (static and _visible_short(box, options))):
+                        out.append(np.sort(union))
+                        continue
+        out.extend(pieces[k] for k in members if len(pieces[k]) >= 2)
+    return out
 
 
 def _in_reach(box: Box3D, own_xy: np.ndarray, pts_xy: np.ndarray, margin: float = 0.3) -> np.ndarray:
@@ -1002,7 +1102,8 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
         if options.static_objects and model.has_map:
             groups.append((bg, True))
         found = [(box, static) for mask, static in groups
-                 for box in _cluster_boxes(pm[mask], ground[mask], sensor_xy, options, free)]
+                 for box in _cluster_boxes(pm[mask], ground[mask], sensor_xy, options, free,
+                                           static=static)]
     else:
         # one clustering of everything, the class shape rules alone decide (measured: any
         # use of the map's occupancy here loses the parked cars whose faces the map lacks);

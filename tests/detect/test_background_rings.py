@@ -1,0 +1,112 @@
+"""Range-adaptive linking of scan-ring fragments (``BackgroundOptions.ring_link``): a far
+parked car whose sparse rings split into pieces smaller than a cluster."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from v2imap.detect.background import (
+    BackgroundModel,
+    BackgroundOptions,
+    _cluster_boxes,
+    detect_background,
+    ring_gap,
+)
+from v2imap.detect.boxes import boxes_to_array
+from v2imap.geometry import invert_T, transform_points
+
+
+def test_ring_gap_grows_with_range_within_reach_and_a_car_length():
+    o = BackgroundOptions()
+    g = ring_gap(np.array([5.0, 38.0, 60.0, 500.0]), o)
+    # 2.5 x r x 1.33 deg; at least the 0.9 m cluster reach, at most a car's 4.4 m
+    assert g[0] == pytest.approx(0.9)
+    assert g[1] == pytest.approx(2.5 * 38.0 * np.radians(1.33))
+    assert g[2] == pytest.approx(2.5 * 60.0 * np.radians(1.33))
+    assert g[3] == pytest.approx(4.4)
+
+
+def _pieces(direction: np.ndarray) -> np.ndarray:
+    """A far car's body as a scan ring gives it at 38 m from a 5 m mast: one 6-point patch
+    (too short to be a car) and three single ring hits 1.1-1.2 m apart along ``direction``."""
+    base = np.array([28.0, 24.0])
+    patch = base + np.array([[0, 0], [0.1, 0.05], [0.2, 0.1], [0.05, 0.2], [0.15, 0.25], [0.25, 0.3]])
+    singles = base + 0.15 + np.outer([1.4, 2.5, 3.6], direction)
+    xy = np.vstack([patch, singles])
+    z = np.r_[np.full(6, 0.97), 0.89, 0.76, 0.62]
+    return np.c_[xy, z]
+
+
+def test_fragments_along_the_ray_join_into_one_car_and_across_it_do_not():
+    o = BackgroundOptions(free_space=False)
+    sensor = np.zeros(2)
+    ray = np.array([28.0, 24.0]) / np.hypot(28.0, 24.0)
+    along = _pieces(ray)
+    ground = np.zeros(len(along))
+    without = _cluster_boxes(along, ground, sensor, BackgroundOptions(free_space=False, ring_link=False),
+                             static=True)
+    assert all(b.extra["num_points"] <= 7 for b in without)   # the patch (+ one hit) at most
+    boxes = _cluster_boxes(along, ground, sensor, o, static=True)
+    assert len(boxes) == 1 and boxes[0].label == "Car"
+    assert boxes[0].extra["num_points"] == 9
+    assert 3.0 <= boxes[0].extra["visible_lw"][0] <= 4.0      # patch to the last ring hit
+    # the same pieces 1.1 m apart across the ray are not one ring gap apart
+    across = _pieces(np.array([-ray[1], ray[0]]))
+    boxes = _cluster_boxes(across, ground, sensor, o, static=True)
+    assert all(b.extra["num_points"] < 9 for b in boxes)
+
+
+@pytest.fixture(scope="module")
+def far_parked_car_scans():
+    """Seed 22 (the case diagnosed): map from 3 static roadside scans, then 3 scans with
+    traffic (4 here). Its parked car (track 11) 38 m from the mast is seen with 9-10 points: one
+    6-7 point patch and single hits of the next rings ~1.1 m apart along the ray."""
+    from v2imap.sim import build_scenario, simulate_sweep
+    from v2imap.sim.groundtruth import sensor_truth
+    from v2imap.sim.lidar import simulate_scan
+
+    scn = build_scenario(22, frames=20)
+    rng = np.random.default_rng(22)
+    st = scn.stamps_ns
+    moving = tuple(a.track_id for a in scn.actors if a.speed != 0.0 or a.role == "ego")
+    T_map_world = invert_T(scn.roadside_T_world_lidar(int(st[0])))
+    mp = [transform_points(T_map_world @ scn.roadside_T_world_lidar(int(s)),
+                           simulate_scan(scn.scene_at(int(s), exclude_track_ids=moving),
+                                         scn.roadside_T_world_lidar(int(s)), scn.roadside.lidar_model,
+                                         rng).points_xyz) for s in st[:3]]
+    model = BackgroundModel.from_map(np.vstack(mp))
+    raw = []
+    for s in st[3:7]:
+        s = int(s)
+        T_w = scn.roadside_T_world_lidar(s)
+        scene = scn.scene_at(s)
+        sw = simulate_sweep(scene, T_w, scn.roadside.lidar_model, rng)
+        raw.append((sw.scan.points_xyz, T_map_world @ T_w,
+                    sensor_truth(scn, "roadside", s, scene, sweep=sw).lidar_boxes))
+    return model, raw
+
+
+def test_far_parked_car_split_by_its_rings_is_found(far_parked_car_scans):
+    """Measured (seed 22, 4 scans): with ring links the car gets a box in all 4 scans (3D IoU
+    with truth 0.81-0.82 in three, 0.64 in the one with 8 points), without in none (no box
+    at all); that box is the one vehicle box more in each scan."""
+    from v2imap.detect.iou import iou_3d
+
+    model, raw = far_parked_car_scans
+    good = {False: 0, True: 0}
+    for pts, T, gt in raw:
+        car = [b for b in gt if b.track_id == 11]
+        assert len(car) == 1 and 5 <= car[0].extra["num_points"] <= 12
+        assert 35.0 < np.linalg.norm(car[0].center_xyz[:2]) < 42.0
+        ious, counts = {}, {}
+        for on in (False, True):
+            det = [b for b in detect_background(pts, T, model, BackgroundOptions(ring_link=on)).boxes
+                   if b.label in ("Car", "Van", "Truck")]
+            ious[on] = float(iou_3d(boxes_to_array(car), boxes_to_array(det)).max())
+            counts[on] = len(det)
+            good[on] += ious[on] >= 0.7
+        assert ious[False] < 0.1, ious
+        assert ious[True] >= 0.5, ious
+        assert counts[True] == counts[False] + 1, counts
+    assert good == {False: 0, True: 3}, good
