@@ -110,34 +110,11 @@ def test_map_too_small_is_refused():
 
 
 @pytest.fixture(scope="module")
-def roadside_run():
+def roadside_run(roadside_simulation):
     """Seed 11 (not used while tuning): a background map from 3 static scans of the roadside
     sensor in its first frame (as build-map's map frame), then 4 scans with traffic."""
-    from v2imap.sim import build_scenario, simulate_sweep
-    from v2imap.sim.groundtruth import sensor_truth
-    from v2imap.sim.lidar import simulate_scan
-
-    scn = build_scenario(11, frames=20)
-    rng = np.random.default_rng(11)
-    st = scn.stamps_ns
-    moving = tuple(a.track_id for a in scn.actors if a.speed != 0.0 or a.role == "ego")
-    T_map_world = invert_T(scn.roadside_T_world_lidar(int(st[0])))
-    mp = []
-    for s in st[:3]:
-        T = T_map_world @ scn.roadside_T_world_lidar(int(s))
-        scan = simulate_scan(scn.scene_at(int(s), exclude_track_ids=moving), scn.roadside_T_world_lidar(int(s)),
-                             scn.roadside.lidar_model, rng)
-        mp.append(transform_points(T, scan.points_xyz))
-    model = BackgroundModel.from_map(np.vstack(mp))
-    frames = []
-    for s in st[::5]:
-        s = int(s)
-        T_w = scn.roadside_T_world_lidar(s)
-        scene = scn.scene_at(s)
-        sw = simulate_sweep(scene, T_w, scn.roadside.lidar_model, rng)
-        truth = sensor_truth(scn, "roadside", s, scene, sweep=sw)
-        frames.append((sw.scan.points_xyz, T_map_world @ T_w, truth.lidar_boxes))
-    return model, frames
+    model, scans = roadside_simulation(11, 20, range(0, 20, 5))
+    return model, [(pts, T, gt) for pts, T, _, gt in scans]
 
 
 def test_roadside_detection_against_ground_truth(roadside_run):

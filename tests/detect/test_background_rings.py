@@ -7,14 +7,12 @@ import numpy as np
 import pytest
 
 from v2imap.detect.background import (
-    BackgroundModel,
     BackgroundOptions,
     _cluster_boxes,
     detect_background,
     ring_gap,
 )
 from v2imap.detect.boxes import boxes_to_array
-from v2imap.geometry import invert_T, transform_points
 
 
 def test_ring_gap_grows_with_range_within_reach_and_a_car_length():
@@ -58,33 +56,12 @@ def test_fragments_along_the_ray_join_into_one_car_and_across_it_do_not():
 
 
 @pytest.fixture(scope="module")
-def far_parked_car_scans():
+def far_parked_car_scans(roadside_simulation):
     """Seed 22 (the case diagnosed): map from 3 static roadside scans, then 3 scans with
     traffic (4 here). Its parked car (track 11) 38 m from the mast is seen with 9-10 points: one
     6-7 point patch and single hits of the next rings ~1.1 m apart along the ray."""
-    from v2imap.sim import build_scenario, simulate_sweep
-    from v2imap.sim.groundtruth import sensor_truth
-    from v2imap.sim.lidar import simulate_scan
-
-    scn = build_scenario(22, frames=20)
-    rng = np.random.default_rng(22)
-    st = scn.stamps_ns
-    moving = tuple(a.track_id for a in scn.actors if a.speed != 0.0 or a.role == "ego")
-    T_map_world = invert_T(scn.roadside_T_world_lidar(int(st[0])))
-    mp = [transform_points(T_map_world @ scn.roadside_T_world_lidar(int(s)),
-                           simulate_scan(scn.scene_at(int(s), exclude_track_ids=moving),
-                                         scn.roadside_T_world_lidar(int(s)), scn.roadside.lidar_model,
-                                         rng).points_xyz) for s in st[:3]]
-    model = BackgroundModel.from_map(np.vstack(mp))
-    raw = []
-    for s in st[3:7]:
-        s = int(s)
-        T_w = scn.roadside_T_world_lidar(s)
-        scene = scn.scene_at(s)
-        sw = simulate_sweep(scene, T_w, scn.roadside.lidar_model, rng)
-        raw.append((sw.scan.points_xyz, T_map_world @ T_w,
-                    sensor_truth(scn, "roadside", s, scene, sweep=sw).lidar_boxes))
-    return model, raw
+    model, scans = roadside_simulation(22, 20, range(3, 7))
+    return model, [(pts, T, gt) for pts, T, _, gt in scans]
 
 
 def test_far_parked_car_split_by_its_rings_is_found(far_parked_car_scans):

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from v2imap.detect.background import (
-    BackgroundModel,
     BackgroundOptions,
     GroundGrid,
     TrackOptions,
@@ -19,7 +18,6 @@ from v2imap.detect.background import (
     track_detections,
 )
 from v2imap.detect.boxes import Box3D, Detections, boxes_to_array
-from v2imap.geometry import invert_T, transform_points
 
 DT = 100_000_000
 
@@ -96,32 +94,11 @@ def test_static_duplicates_of_moving_cars_are_dropped():
 
 
 @pytest.fixture(scope="module")
-def sparse_parking_scans():
+def sparse_parking_scans(roadside_simulation):
     """Seed 12 (used while developing this round): map from 3 static roadside scans, then 3
     scans with traffic; its parked cars 30-50 m out are seen with 5-40 points."""
-    from v2imap.sim import build_scenario, simulate_sweep
-    from v2imap.sim.groundtruth import sensor_truth
-    from v2imap.sim.lidar import simulate_scan
-
-    scn = build_scenario(12, frames=8)
-    rng = np.random.default_rng(12)
-    st = scn.stamps_ns
-    moving = tuple(a.track_id for a in scn.actors if a.speed != 0.0 or a.role == "ego")
-    T_map_world = invert_T(scn.roadside_T_world_lidar(int(st[0])))
-    mp = [transform_points(T_map_world @ scn.roadside_T_world_lidar(int(s)),
-                           simulate_scan(scn.scene_at(int(s), exclude_track_ids=moving),
-                                         scn.roadside_T_world_lidar(int(s)), scn.roadside.lidar_model,
-                                         rng).points_xyz) for s in st[:3]]
-    model = BackgroundModel.from_map(np.vstack(mp))
-    raw = []
-    for s in st[3:6]:
-        s = int(s)
-        T_w = scn.roadside_T_world_lidar(s)
-        scene = scn.scene_at(s)
-        sw = simulate_sweep(scene, T_w, scn.roadside.lidar_model, rng)
-        raw.append((sw.scan.points_xyz, T_map_world @ T_w,
-                    sensor_truth(scn, "roadside", s, scene, sweep=sw).lidar_boxes))
-    return model, raw
+    model, scans = roadside_simulation(12, 8, range(3, 6))
+    return model, [(pts, T, gt) for pts, T, _, gt in scans]
 
 
 def _sparse_found(model, raw, options):

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from v2imap.detect.background import (
-    BackgroundModel,
     BackgroundOptions,
     TrackOptions,
     _FreeSpace,
@@ -95,34 +94,15 @@ def test_rays_mark_the_space_they_passed_through_as_free():
 
 
 @pytest.fixture(scope="module")
-def roadside_sequence():
+def roadside_sequence(roadside_simulation):
     """Seed 11 (not used while tuning): background from 3 static scans, then 8 consecutive
     scans with traffic and their ground truth."""
-    from v2imap.sim import build_scenario, simulate_sweep
-    from v2imap.sim.groundtruth import sensor_truth
-    from v2imap.sim.lidar import simulate_scan
-
-    scn = build_scenario(11, frames=12)
-    rng = np.random.default_rng(11)
-    st = scn.stamps_ns
-    moving = tuple(a.track_id for a in scn.actors if a.speed != 0.0 or a.role == "ego")
-    T_map_world = invert_T(scn.roadside_T_world_lidar(int(st[0])))
-    mp = [transform_points(T_map_world @ scn.roadside_T_world_lidar(int(s)),
-                           simulate_scan(scn.scene_at(int(s), exclude_track_ids=moving),
-                                         scn.roadside_T_world_lidar(int(s)), scn.roadside.lidar_model,
-                                         rng).points_xyz) for s in st[:3]]
-    model = BackgroundModel.from_map(np.vstack(mp))
-    frames, truths, Ts, raw = [], [], [], []
-    for s in st[3:11]:
-        s = int(s)
-        T_w = scn.roadside_T_world_lidar(s)
-        scene = scn.scene_at(s)
-        sw = simulate_sweep(scene, T_w, scn.roadside.lidar_model, rng)
-        frames.append(detect_background(sw.scan.points_xyz, T_map_world @ T_w, model, BackgroundOptions(),
-                                        stamp_ns=s, frame_id="roadside_lidar"))
-        truths.append(sensor_truth(scn, "roadside", s, scene, sweep=sw).lidar_boxes)
-        Ts.append(model.T_level_map @ T_map_world @ T_w)
-        raw.append((sw.scan.points_xyz, T_map_world @ T_w, s))
+    model, scans = roadside_simulation(11, 12, range(3, 11))
+    frames = [detect_background(pts, T, model, BackgroundOptions(), stamp_ns=s, frame_id="roadside_lidar")
+              for pts, T, s, _ in scans]
+    truths = [gt for *_, gt in scans]
+    Ts = [model.T_level_map @ T for _, T, _, _ in scans]
+    raw = [(pts, T, s) for pts, T, s, _ in scans]
     return frames, truths, Ts, raw, model
 
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 import numpy as np
 
 from v2imap.detect.background import (
-    BackgroundModel,
     BackgroundOptions,
     TrackOptions,
     detect_background,
@@ -84,36 +83,14 @@ def test_unmeasured_velocity_accepts_a_box_the_car_drove_to():
     assert run(12).extra.get("tracked") == "sparse"
 
 
-def test_simulated_car_entering_the_view_is_tracked():
+def test_simulated_car_entering_the_view_is_tracked(roadside_simulation):
     # seed 26, roadside only: a car 35 m out is first fitted 26 deg off and then seen with
     # 17-25 points while it drives 0.8 m per scan; it must be found (BEV IoU >= 0.5) in
     # every scan, which it was not before (the track's box lagged behind it)
-    from v2imap.geometry import invert_T, transform_points
-    from v2imap.sim import build_scenario, simulate_sweep
-    from v2imap.sim.groundtruth import sensor_truth
-    from v2imap.sim.lidar import simulate_scan
-
-    seed = 26
-    scn = build_scenario(seed, frames=10)
-    rng = np.random.default_rng(seed)
-    st = scn.stamps_ns
-    moving = tuple(a.track_id for a in scn.actors if a.speed != 0.0 or a.role == "ego")
-    T_map_world = invert_T(scn.roadside_T_world_lidar(int(st[0])))
-    mp = [transform_points(T_map_world @ scn.roadside_T_world_lidar(int(s)),
-                           simulate_scan(scn.scene_at(int(s), exclude_track_ids=moving),
-                                         scn.roadside_T_world_lidar(int(s)),
-                                         scn.roadside.lidar_model, rng).points_xyz)
-          for s in st[:3]]
-    model = BackgroundModel.from_map(np.vstack(mp))
-    frames, gts = [], []
-    for s in st[3:8]:
-        s = int(s)
-        T_w = scn.roadside_T_world_lidar(s)
-        scene = scn.scene_at(s)
-        sw = simulate_sweep(scene, T_w, scn.roadside.lidar_model, rng)
-        gts.append(sensor_truth(scn, "roadside", s, scene, sweep=sw).lidar_boxes)
-        frames.append(detect_background(sw.scan.points_xyz, T_map_world @ T_w, model,
-                                        BackgroundOptions(), stamp_ns=s, frame_id="roadside_lidar"))
+    model, scans = roadside_simulation(26, 10, range(3, 8))
+    gts = [gt for *_, gt in scans]
+    frames = [detect_background(pts, T, model, BackgroundOptions(), stamp_ns=s, frame_id="roadside_lidar")
+              for pts, T, s, _ in scans]
 
     def found(options):
         out = track_detections(frames, None, options)
