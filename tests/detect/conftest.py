@@ -42,3 +42,18 @@ def simulate_roadside_run(seed: int, frames: int, indices) -> tuple:
 def roadside_simulation():
     """:func:`simulate_roadside_run`, for module-scoped fixtures."""
     return simulate_roadside_run
+
+
+@pytest.fixture()
+def run_evaluate(capsys):
+    """``v2imap -q evaluate ARGS...`` in-process: ``(exit code, stdout, stderr)``."""
+    from v2imap.cli import main
+
+    def run(*args: str) -> tuple[int, str, str]:
+        with pytest.raises(SystemExit) as exc:
+            main(["-q", "evaluate", *args])
+            raise SystemExit(0)
+        out = capsys.readouterr()
+        return int(exc.value.code or 0), out.out, out.err
+
+    return run

@@ -9,7 +9,6 @@ import json
 
 import pytest
 
-from v2imap.cli import main
 from v2imap.detect.boxes import Box3D, Detections
 from v2imap.detect.coop_eval import (
     CoopEvalOptions,
@@ -80,14 +79,6 @@ def _write_truth(folder, frames, stamps):
     (folder / "boxes.csv").write_text("\n".join(rows) + "\n")
 
 
-def _run(capsys, *args: str) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(["-q", "evaluate", *args])
-        raise SystemExit(0)
-    out = capsys.readouterr()
-    return int(exc.value.code or 0), out.out, out.err
-
-
 @pytest.fixture()
 def sim_folders(tmp_path):
     gt, rs_gt = _scene()
@@ -101,30 +92,30 @@ def sim_folders(tmp_path):
     return root, tmp_path / "fused", tmp_path
 
 
-def test_evaluate_cli_reports_both_counts(capsys, sim_folders):
+def test_evaluate_cli_reports_both_counts(run_evaluate, sim_folders):
     root, fused, tmp = sim_folders
     report = tmp / "coop.json"
-    code, out, err = _run(capsys, str(root / "vehicle_lidar"), str(fused), "--metric", "dair",
+    code, out, err = run_evaluate(str(root / "vehicle_lidar"), str(fused), "--metric", "dair",
                           "--range", "all", "--roadside-gt", str(root / "roadside_lidar"), "-o", str(report))
     assert code == 0, err
     h = json.loads(report.read_text())["hidden_recall"]["Car"]
     assert (h["hidden_gt"], h["found"], h["observed_gt"], h["observed_found"]) == (16, 8, 8, 4)
     assert "hidden recall % all" in out and "hidden recall % >=5pts" in out
     # without the roadside's counts the cooperative row says there are no counts
-    code, out, err = _run(capsys, str(root / "vehicle_lidar"), str(fused), "--metric", "dair",
+    code, out, err = run_evaluate(str(root / "vehicle_lidar"), str(fused), "--metric", "dair",
                           "--range", "all", "--hidden-min-points", "4")
     assert code == 0, err
     assert "hidden recall % >=4pts" in out and "no counts" in out
 
 
-def test_evaluate_cli_bad_cooperative_inputs(capsys, sim_folders):
+def test_evaluate_cli_bad_cooperative_inputs(run_evaluate, sim_folders):
     root, fused, tmp = sim_folders
     args = [str(root / "vehicle_lidar"), str(fused), "--metric", "dair"]
-    code, _, err = _run(capsys, *args, "--roadside-gt", str(tmp / "nowhere"))
+    code, _, err = run_evaluate(*args, "--roadside-gt", str(tmp / "nowhere"))
     assert code != 0 and err.strip() == (f"error: --roadside-gt {tmp / 'nowhere'} is not a folder: give the "
                                          "roadside's simulator ground truth (ground_truth/roadside_lidar)")
     (tmp / "empty").mkdir()
-    code, _, err = _run(capsys, *args, "--roadside-gt", str(tmp / "empty"))
+    code, _, err = run_evaluate(*args, "--roadside-gt", str(tmp / "empty"))
     assert code != 0 and err.strip() == (
         f"error: no boxes.csv in {tmp / 'empty'} or {tmp}: the cooperative counting rule needs the "
         "simulator's ground-truth folder (ground_truth/<sensor>_lidar), which lists each object's "
@@ -132,11 +123,11 @@ def test_evaluate_cli_bad_cooperative_inputs(capsys, sim_folders):
     bad = tmp / "bad"
     bad.mkdir()
     (bad / "boxes.csv").write_text("frame,stamp_ns,track_id\n0,1,2\n")
-    code, _, err = _run(capsys, *args, "--roadside-gt", str(bad))
+    code, _, err = run_evaluate(*args, "--roadside-gt", str(bad))
     assert code != 0 and err.strip() == (f"error: {bad / 'boxes.csv'} has no column 'label': it is not a "
                                          "simulator boxes.csv (needs frame, stamp_ns, track_id, label, x, y, "
                                          "z, num_points)")
-    code, _, err = _run(capsys, *args, "--hidden-min-points", "-1")
+    code, _, err = run_evaluate(*args, "--hidden-min-points", "-1")
     assert code == 2 and err.strip() == "error: --hidden-min-points must be 0 or more, got -1"
 
 

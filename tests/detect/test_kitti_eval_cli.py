@@ -7,16 +7,6 @@ import shutil
 
 import pytest
 
-from v2imap.cli import main
-
-
-def _run(capsys, *args: str) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(["-q", "evaluate", *args])
-        raise SystemExit(0)
-    out = capsys.readouterr()
-    return int(exc.value.code or 0), out.out, out.err
-
 
 @pytest.fixture(scope="module")
 def case(shared_anchors):
@@ -24,10 +14,10 @@ def case(shared_anchors):
     return root / "small_gt_synthetic_s7_f12", root / "small_c01_center_noise"
 
 
-def test_kitti_report_matches_the_reference_and_plots_are_written(capsys, tmp_path, case):
+def test_kitti_report_matches_the_reference_and_plots_are_written(run_evaluate, tmp_path, case):
     gt, c = case
     report = tmp_path / "report.json"
-    code, out, err = _run(capsys, str(gt), str(c / "pred"), "-o", str(report), "--plots", str(tmp_path / "plots"))
+    code, out, err = run_evaluate(str(gt), str(c / "pred"), "-o", str(report), "--plots", str(tmp_path / "plots"))
     assert code == 0, err
     rep = json.loads(report.read_text())
     ex = json.loads((c / "expected.json").read_text())
@@ -42,19 +32,19 @@ def test_kitti_report_matches_the_reference_and_plots_are_written(capsys, tmp_pa
     assert pngs == ["pr_Car_strict.png", "pr_Cyclist_strict.png", "pr_Pedestrian_strict.png"]
     assert (tmp_path / "plots" / "pr_Car_strict.png").stat().st_size > 10_000
     # an existing report needs --force
-    code, _, err = _run(capsys, str(gt), str(c / "pred"), "-o", str(report))
+    code, _, err = run_evaluate(str(gt), str(c / "pred"), "-o", str(report))
     assert code == 2 and err.strip() == f"error: report {report} already exists: pass --force to replace it"
-    code, _, err = _run(capsys, str(gt), str(c / "pred"), "--plots", str(tmp_path / "plots"))
+    code, _, err = run_evaluate(str(gt), str(c / "pred"), "--plots", str(tmp_path / "plots"))
     assert code == 2 and err.strip() == (f"error: output folder {tmp_path / 'plots'} already exists: "
                                          "pass --force to replace it")
-    code, _, _ = _run(capsys, str(gt), str(c / "pred"), "-o", str(report), "--force", "--classes", "car")
+    code, _, _ = run_evaluate(str(gt), str(c / "pred"), "-o", str(report), "--force", "--classes", "car")
     assert code == 0 and list(json.loads(report.read_text())["results"]) == ["Car"]
 
 
-def test_dair_metric_with_baseline_and_roadside(capsys, tmp_path, case):
+def test_dair_metric_with_baseline_and_roadside(run_evaluate, tmp_path, case):
     gt, c = case
     report = tmp_path / "dair.json"
-    code, out, err = _run(capsys, str(gt), str(c / "pred"), "--metric", "dair", "--baseline", str(gt),
+    code, out, err = run_evaluate(str(gt), str(c / "pred"), "--metric", "dair", "--baseline", str(gt),
                           "--roadside", str(c / "pred"), "-o", str(report))
     assert code == 0, err
     rep = json.loads(report.read_text())
@@ -66,36 +56,36 @@ def test_dair_metric_with_baseline_and_roadside(capsys, tmp_path, case):
     assert "transmission cost" in out
 
 
-def test_bad_inputs_give_one_line_errors(capsys, tmp_path, case):
+def test_bad_inputs_give_one_line_errors(run_evaluate, tmp_path, case):
     gt, c = case
-    code, _, err = _run(capsys, str(tmp_path / "none"), str(c / "pred"))
+    code, _, err = run_evaluate(str(tmp_path / "none"), str(c / "pred"))
     assert code == 1 and err.strip() == (f"error: {tmp_path / 'none'} does not exist or is not a folder: "
                                          "give a folder of KITTI label files")
     (tmp_path / "empty").mkdir()
-    code, _, err = _run(capsys, str(tmp_path / "empty"), str(c / "pred"))
+    code, _, err = run_evaluate(str(tmp_path / "empty"), str(c / "pred"))
     assert code == 1 and err.strip() == (f"error: {tmp_path / 'empty'} holds no label files (*.txt or "
                                          "DAIR-V2X *.json): give a folder of KITTI label files")
     partial = tmp_path / "partial"
     shutil.copytree(c / "pred", partial)
     (partial / "000003.txt").unlink()
-    code, _, err = _run(capsys, str(gt), str(partial))
+    code, _, err = run_evaluate(str(gt), str(partial))
     assert code == 1 and err.strip() == (f"error: {partial / '000003.txt'} is missing: every ground-truth "
                                          "frame needs a prediction file (pass --missing-pred empty to "
                                          "count it as no detections)")
-    code, _, err = _run(capsys, str(gt), str(partial), "--missing-pred", "empty")
+    code, _, err = run_evaluate(str(gt), str(partial), "--missing-pred", "empty")
     assert code == 0, err
     (partial / "000004.txt").write_text("Car 0 0 0 1 2 3\n")
-    code, _, err = _run(capsys, str(gt), str(partial), "--missing-pred", "empty")
+    code, _, err = run_evaluate(str(gt), str(partial), "--missing-pred", "empty")
     assert code == 1 and err.strip() == (f"error: {partial / '000004.txt'}:1: a KITTI label line has 15 "
                                          "or 16 columns, found 7: fix or remove the line")
-    code, _, err = _run(capsys, str(gt), str(c / "pred"), "--classes", "Tram")
+    code, _, err = run_evaluate(str(gt), str(c / "pred"), "--classes", "Tram")
     assert code == 2 and err.strip() == ("error: unknown class 'Tram' for --metric kitti: choose from Car, "
                                          "Pedestrian, Cyclist, Van, Person_sitting, Truck")
-    code, _, err = _run(capsys, str(gt), str(c / "pred"), "--metric", "dair", "--max-distance", "-5")
+    code, _, err = run_evaluate(str(gt), str(c / "pred"), "--metric", "dair", "--max-distance", "-5")
     assert code == 2 and err.strip() == "error: --max-distance must be positive, got -5"
-    code, _, err = _run(capsys, str(gt), str(c / "pred"), "-o", str(tmp_path))
+    code, _, err = run_evaluate(str(gt), str(c / "pred"), "-o", str(tmp_path))
     assert code == 2 and err.strip() == (f"error: -o {tmp_path} is a folder: give the report file name, "
                                          f"e.g. {tmp_path}/report.json")
-    code, _, err = _run(capsys, str(gt), str(c / "pred"), "-o", str(gt / "000000.txt"))
+    code, _, err = run_evaluate(str(gt), str(c / "pred"), "-o", str(gt / "000000.txt"))
     assert code == 2 and err.strip() == (f"error: -o {gt / '000000.txt'} lies inside the input folder "
                                          f"{gt}: write the report elsewhere")
