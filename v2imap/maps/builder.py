@@ -377,12 +377,6 @@ def _combine_planar(T_xy: np.ndarray, T_z: np.ndarray) -> np.ndarray:
     return out
 
 
-def _cell_keys(points: np.ndarray, cell: float) -> np.ndarray:
-    """One int64 key per ``cell`` x ``cell`` m column (x, y) of the points."""
-    ij = np.floor(points[:, :2] / cell).astype(np.int64) + (1 << 30)
-    return (ij[:, 0] << 31) | ij[:, 1]
-
-
 def _pose_delta(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     D = invert_T(T_a) @ T_b
     return float(np.linalg.norm(D[:3, 3])), rotation_angle_deg(D)
@@ -711,8 +705,10 @@ class MapBuilder:
         cell = opts.ground_cell_m
         off = opts.ground_max_offset_m
         # the frame's columns: mean height, spread, mean position
-        fkey = _cell_keys(src, cell)
-        fu, finv, fcnt = np.unique(fkey, return_inverse=True, return_counts=True)
+        ij = np.floor(src[:, :2] / cell).astype(np.int64)
+        fkey = ((ij[:, 0] + (1 << 30)) << 31) | (ij[:, 1] + (1 << 30))  # one key per column
+        fu, first, finv, fcnt = np.unique(fkey, return_index=True, return_inverse=True,
+                                          return_counts=True)
         nf = len(fu)
         fz = np.bincount(finv, src[:, 2], nf) / fcnt
         fzz = np.bincount(finv, src[:, 2] ** 2, nf) / fcnt
@@ -722,9 +718,7 @@ class MapBuilder:
         # the map's voxels in the same columns within ``off`` of the frame's ground height
         # there, found by probing the voxel grid (cost by the frame, not by the map's size)
         v = occ.voxel
-        ij = np.floor(src[:, :2] / cell).astype(np.int64)
-        col_ij = np.zeros((nf, 2), dtype=np.int64)
-        col_ij[finv] = ij
+        col_ij = ij[first]
         nxy = max(1, int(math.ceil(cell / v - 1e-9)))
         nzl = max(2, int(math.ceil(2 * off / v - 1e-9)) + 1)
         g1 = (np.arange(nxy) + 0.5) * (cell / nxy)
