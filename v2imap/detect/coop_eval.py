@@ -184,9 +184,10 @@ def _coop_points(boxes: list[Box3D]) -> np.ndarray:
     return np.array([int(b.extra.get("coop_points", -1)) for b in boxes], dtype=np.int64)
 
 
-def _frame_arrays(boxes: list[Box3D], cls: str, options: CoopEvalOptions, *, with_points: bool = False):
-    """Boxes (K,7), scores (K,) and occlusion levels (K,) of one class inside the range (and
-    with ``with_points`` the cooperative point counts (K,), -1 unknown)."""
+def _frame_arrays(boxes: list[Box3D], cls: str, options: CoopEvalOptions
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Boxes (K,7), scores (K,), occlusion levels (K,) and cooperative point counts (K,; -1
+    unknown) of one class inside the range."""
     sel = [b for b in boxes if superclass(b.label) == cls]
     arr = boxes_to_array(sel)
     keep = _in_range(arr, options.range_xyz)
@@ -194,9 +195,7 @@ def _frame_arrays(boxes: list[Box3D], cls: str, options: CoopEvalOptions, *, wit
         keep &= np.hypot(arr[:, 0], arr[:, 1]) <= options.max_distance
     scores = np.array([b.score for b in sel], dtype=float)
     occl = np.array([b.occlusion for b in sel], dtype=int)
-    if with_points:
-        return arr[keep], scores[keep], occl[keep], _coop_points(sel)[keep]
-    return arr[keep], scores[keep], occl[keep]
+    return arr[keep], scores[keep], occl[keep], _coop_points(sel)[keep]
 
 
 def _iou_mats(g: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:
@@ -246,8 +245,8 @@ def evaluate_coop(gt_frames: list[list[Box3D]], pred_frames: list[list[Box3D]],
         obs_total = obs_found = 0
         obs_known = True                 # every hidden GT box carries its cooperative count
         for gt_boxes, pred_boxes in zip(gt_frames, pred_frames, strict=True):
-            g_all, _, occl, coop = _frame_arrays(gt_boxes, cls, options, with_points=True)
-            p, s, _ = _frame_arrays(pred_boxes, cls, options)
+            g_all, _, occl, coop = _frame_arrays(gt_boxes, cls, options)
+            p, s, _, _ = _frame_arrays(pred_boxes, cls, options)
             ign = (occl == 3) if options.ignore_occluded else np.zeros(len(g_all), dtype=bool)
             g, g_ign = g_all[~ign], g_all[ign]
             n_gt_total += len(g)
