@@ -26,7 +26,8 @@ Simulated pairs (``sim_pairs_table``; the issue's goal 5 mm / 0.02°): per seed 
 synthetic intersection (``v2imap.sim``) and frame f of 10 Hz sweeps, voxel 0.1 m, start
 (+0.5 m, +0.3 m, +0.05 rad yaw) off the exact truth; default options on a target map built
 with its viewpoint (the scan's sensor origin, as ``v2imap register`` does), without it (line
-rule only), and PCL's model (``line_ratio=0``): VR = the vehicle's VLP-16 sweep (static, ego excluded) to the roadside
+rule and line support only), with line voxels dropped instead of given their block's plane
+(``line_support=0``), and PCL's model (``line_ratio=0``): VR = the vehicle's VLP-16 sweep (static, ego excluded) to the roadside
 HDL-32E sweep of the same stamp; RR = roadside sweep f to sweep f+5 (0.5 s later: pole sway,
 moving traffic); VV = vehicle sweep f to sweep f+3 (2.8 m further on). Frames wrap modulo the
 frame count.
@@ -332,7 +333,9 @@ def sim_pairs_table(seeds: list[int], frames: int) -> None:
     max / median translation and rotation error over the frames and how many meet the goal."""
     # (name, options, build the target map with its viewpoint, the scan's sensor origin)
     models = (("default, map with viewpoint", NdtOptions(num_threads=1), True),
-              ("default, no viewpoint (line rule only)", NdtOptions(num_threads=1), False),
+              ("default, no viewpoint (line rule + support only)", NdtOptions(num_threads=1), False),
+              ("line voxels dropped (line_support=0), viewpoint",
+               NdtOptions(line_support=0, num_threads=1), True),
               ("PCL model (line_ratio=0)", NdtOptions(line_ratio=0.0, num_threads=1), False))
     P = T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05)
     rows: dict[tuple[str, str, int], list] = {}
@@ -519,12 +522,22 @@ def main(argv=None) -> int:
     print("Accuracy goal (within 1 cm / 0.05° of REFERENCE's NDT optimum):")
     m_vp = NdtMap.build(tgt, 1.0, viewpoint=(0, 0, 0))  # target.pcd is one scan, sensor frame
     r_vp = ndt_align(src, m_vp, options=NdtOptions(num_threads=1))
-    for name, res in (("defaults (grid offset, PCL covariance + line-voxel rule, 8-4-2-1 m)", ours[("DIRECT7", 1)][0][1]),
+    for name, res in (("defaults (grid offset, PCL covariance + line rule and support, 8-4-2-1 m)", ours[("DIRECT7", 1)][0][1]),
                       ("defaults, map with viewpoint (0, 0, 0) (+ edge-on rule; v2imap register)", r_vp),
                       ("ndt_omp-compatible preset", omp_runs[0][1])):
         dt, dr = delta(T_opt, res.T_target_source)
         print(f"  {name}: {dt * 100:.2f} cm / {dr:.3f}° -> "
               f"{'met' if dt <= 0.01 and dr <= 0.05 else 'MISSED'}")
+    # NDT's own optimum depends on where the voxel grid starts (a DIRECT7 score is
+    # discontinuous across voxel faces): the spread over grid origins is the scale at which
+    # "within 1 cm of another NDT's optimum" can be judged
+    spread = []
+    for origin in ((0.0, 0.0, 0.0), (0.1, 0.7, 0.6), (0.9, 0.4, 0.3), (0.5, 0.5, 0.5)):
+        r_g = ndt_align(src, NdtMap.build(tgt, 1.0, grid_origin=origin, viewpoint=(0, 0, 0)),
+                        options=NdtOptions(num_threads=1))
+        spread.append((origin, *delta(T_opt, r_g.T_target_source)))
+    print("  the same defaults with other voxel-grid origins: " + "; ".join(
+        f"{o}: {dt * 100:.2f} cm / {dr:.3f}°" for o, dt, dr in spread))
     g, step = reference_stationarity(src, m_omp, T_opt)
     print(f"  under the ndt_omp-compatible objective, the REFERENCE pose is not a stationary "
           f"point: |gradient| {g:.0f} (score units), Newton step there "

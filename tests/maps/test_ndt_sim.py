@@ -35,7 +35,8 @@ def _err(T_true, T):
 @pytest.mark.parametrize("view", ["roadside", "vehicle"])
 def test_scan_to_map_within_5mm_and_0_02deg(views, view):
     src, T_world_lidar = views[view]
-    init = T_from_xyzrpy(0.8, -0.5, 0.1, 0.0, 0.0, 0.08) @ T_world_lidar
+    # off by 0.8 m / 0.5 m / 0.1 m and 4.6° of heading about the sensor (a GNSS-grade guess)
+    init = T_world_lidar @ T_from_xyzrpy(0.8, -0.5, 0.1, 0.0, 0.0, 0.08)
     r = ndt_align(src, views["map"], init_T_target_source=init)
     assert r.converged, r.reason
     dt, dr = _err(T_world_lidar, r.T_target_source)
@@ -97,3 +98,41 @@ def test_roadside_scan_to_roadside_scan(roadside_pair, line_ratio):
         assert dt <= 0.005 and dr <= 0.02, (dt, dr)
     else:  # the documented bias of PCL's model (keeps the rule's reason checkable)
         assert dt > 0.008, dt
+
+
+@pytest.fixture(scope="module")
+def vehicle_pair():
+    """Two static sweeps of the vehicle's VLP-16, 0.3 s (2.8 m) apart, traffic moving."""
+    from v2imap.sim import VLP16, build_scenario, simulate_scan
+
+    scn = build_scenario(seed=0, frames=10)
+    scans = []
+    for k, fr in enumerate((8, 5)):
+        st = int(scn.stamps_ns[fr])
+        T = scn.vehicle_T_world_lidar(st)
+        scan = simulate_scan(scn.scene_at(st, exclude_track_ids=(0,)), T, VLP16,
+                             np.random.default_rng(k), stamp_ns=st)
+        scans.append((voxel_grid(scan, 0.1).points_xyz, T))
+    return scans
+
+
+@pytest.mark.parametrize("line_support", [None, 0])
+def test_vehicle_sweep_to_vehicle_sweep(vehicle_pair, line_support):
+    """A 16-beam sweep's ground is a few rings metres apart, one line per voxel: dropped (line
+    support 0), nothing holds the pitch but walls; with the default line support those voxels
+    take their block's plane (voxel_gaussians docstring). Measured 2.2 mm / 0.027° vs
+    15 mm / 0.134° without (bench/bench_ndt.py --sim-only has 50 such pairs; the goal, 0.02°,
+    is met in about a fifth of them: the moving traffic is the rest of the error)."""
+    from v2imap.maps.ndt import NdtOptions
+
+    (tgt, T_a), (src, T_b) = vehicle_pair
+    T_true = invert_T(T_a) @ T_b
+    opts = NdtOptions() if line_support is None else NdtOptions(line_support=line_support)
+    r = ndt_align(src, NdtMap.build(tgt, 1.0, viewpoint=(0, 0, 0)), options=opts,
+                  init_T_target_source=T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05) @ T_true)
+    assert r.converged, r.reason
+    dt, dr = _err(T_true, r.T_target_source)
+    if line_support is None:
+        assert dt <= 0.005 and dr <= 0.035, (dt, dr)
+    else:  # the documented pitch drift without it (keeps the rule's reason checkable)
+        assert dr > 0.08, dr

@@ -67,8 +67,11 @@ def _read_matrix(path: str):
               help="Plausibility floor: fraction of matched points that fit their voxel.")
 @click.option("--line-ratio", type=float, default=0.1, show_default=True,
               help="Target voxels whose points lie along a line (middle covariance eigenvalue "
-                   "below this x the largest: scan lines grazing the voxel) get no Gaussian; "
-                   "0 = PCL's model.")
+                   "below this x the largest: scan lines grazing the voxel) get no Gaussian "
+                   "of their own; 0 = PCL's model.")
+@click.option("--line-support", type=click.IntRange(0, 3), default=1, show_default=True,
+              help="Such a line voxel gets a surface Gaussian when the block of voxels this "
+                   "many around it is planar (the surface the lines sample); 0 = none.")
 @click.option("--edge-on-deg", type=float, default=1.0, show_default=True,
               help="Planar target voxels whose plane contains the line of sight from "
                    "--target-viewpoint within this angle (one beam's scan cone, not a "
@@ -83,7 +86,7 @@ def _read_matrix(path: str):
 def command(source: str, target: str, init_text: str | None, init_matrix: str | None,
             voxel: float, resolution: float, coarse: str, neighbors: str, max_iterations: int,
             threads: int | None, min_nvtl_ratio: float, min_fit_ratio: float,
-            line_ratio: float, edge_on_deg: float, target_viewpoint: str, output: str | None, aligned: str | None, force: bool) -> None:
+            line_ratio: float, line_support: int, edge_on_deg: float, target_viewpoint: str, output: str | None, aligned: str | None, force: bool) -> None:
     """Align SOURCE to TARGET with NDT and print T_target_source (maps SOURCE points into the
     TARGET frame), convergence, health figures and timings.
 
@@ -117,7 +120,7 @@ def command(source: str, target: str, init_text: str | None, init_matrix: str | 
                          neighbor_search=neighbors.upper(), max_iterations=max_iterations,
                          num_threads=threads, min_nvtl_ratio=min_nvtl_ratio,
                          min_fit_ratio=min_fit_ratio, line_ratio=line_ratio,
-                         edge_on_deg=edge_on_deg)
+                         line_support=line_support, edge_on_deg=edge_on_deg)
     viewpoint = None
     if target_viewpoint.strip().lower() != "none":
         viewpoint = tuple(parse_numbers(

@@ -121,6 +121,26 @@ def rehash(ijk, n, capacity):
 
 
 @njit(cache=True)
+def block_ids(qijk, table_keys, table_vals, support):
+    """Ids of the voxels in the (2·support+1)³ block around each row of ``qijk`` (M,3), -1 where
+    a block cell holds no voxel: (M, (2·support+1)³) int64, cells in x-major order of the
+    offsets -support..support. The neighbourhood a line voxel's surface is measured in
+    (``voxel_gaussians``, line support)."""
+    m = qijk.shape[0]
+    w = 2 * support + 1
+    out = np.full((m, w * w * w), -1, dtype=np.int64)
+    for i in range(m):
+        c = 0
+        for dx in range(-support, support + 1):
+            for dy in range(-support, support + 1):
+                for dz in range(-support, support + 1):
+                    out[i, c] = _lookup(table_keys, table_vals, qijk[i, 0] + dx, qijk[i, 1] + dy,
+                                        qijk[i, 2] + dz)
+                    c += 1
+    return out
+
+
+@njit(cache=True)
 def build_neighbor_lists(ijk, valid, n, table_keys, table_vals, offsets):
     """Per grid cell, the valid voxels a point in that cell scores against (in offset order).
 

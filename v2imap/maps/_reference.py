@@ -10,7 +10,16 @@ import numpy as np
 
 from ._kernels import _BIAS, _MAX_EXPONENT, FIT_LIKELIHOOD
 
-__all__ = ["score_derivatives_ref", "score_metrics_ref"]
+__all__ = ["block_ids_ref", "score_derivatives_ref", "score_metrics_ref"]
+
+
+def block_ids_ref(qijk, ijk, support):
+    """:func:`~v2imap.maps._kernels.block_ids` from the voxel indices ``ijk`` (N,3) directly."""
+    index = {tuple(v): i for i, v in enumerate(np.asarray(ijk).tolist())}
+    offsets = [(dx, dy, dz) for dx in range(-support, support + 1)
+               for dy in range(-support, support + 1) for dz in range(-support, support + 1)]
+    return np.array([[index.get((x + dx, y + dy, z + dz), -1) for dx, dy, dz in offsets]
+                     for x, y, z in np.asarray(qijk).tolist()], dtype=np.int64).reshape(-1, len(offsets))
 
 
 def _neighbours(src, R, t, level, offsets, radius):

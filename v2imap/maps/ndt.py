@@ -24,10 +24,18 @@ Model and score (PCL's; ``../shared/anchors/registration/NDT_NOTES.md``): per-vo
 covariance, at least ``min_points_per_voxel`` (6) points, eigenvalues clamped to
 ``eigenvalue_ratio`` (0.01) of the largest; one addition, on by default: voxels whose points
 lie along a line (middle eigenvalue below ``line_ratio`` = 0.1 of the largest, i.e. a spread
-across the line under ~1/3 of the spread along it) get no Gaussian. In a single scan those are
+across the line under ~1/3 of the spread along it) do not get PCL's Gaussian. In a single scan those are
 one or two scan lines grazing the voxel (most ground voxels beyond ~10 m); clamped, they
 become tubes along the target's scan lines, and another scan's points, which lie elsewhere on
-the same surface, are pulled onto those lines: a bias of the optimum, not noise. Measured on
+the same surface, are pulled onto those lines: a bias of the optimum, not noise.
+Instead (``line_support`` = 1, on by default) such a voxel gets a surface Gaussian when the
+3×3×3 block of voxels around it is planar: that plane's normal, the line's spread in the
+plane (voxel_gaussians docstring); otherwise none. Dropping them outright (``line_support=0``,
+the previous default) leaves a 16-beam scan's ground with almost no Gaussians: on the
+simulated pairs, vehicle-to-vehicle median 0.086° -> 0.034°, vehicle-to-roadside 39 -> 46 of
+50 within 5 mm / 0.02°; on the HDL-32 pair 0.98 -> 1.07 cm / 0.043 -> 0.031° from REFERENCE's
+optimum (which itself moves 0.6-19 mm with the grid origin, bench/bench_ndt.py). The line
+rule alone (before line support), measured on
 simulated scan pairs with exact truth (bench/bench_ndt.py, seeds 0-4 x 10 frames, PCL's model
 -> this): one roadside sweep to another 0.5 s later, median 29 -> 1.4 mm, 0/50 -> 50/50 within
 5 mm / 0.02°; a vehicle VLP-16 sweep to a roadside HDL-32E sweep, median 3.4 mm / 0.028° ->
@@ -42,8 +50,8 @@ points spread along their rays), tilted from the true surface by the beam's elev
 simulator these planes hold the line of sight within 0.01-0.11°, real surfaces are 13-90°
 from it. With it, roadside-to-roadside max rotation error 0.015 -> 0.008°, vehicle-to-roadside
 max 0.121° -> 0.092°, and vehicle-to-vehicle median 0.110 -> 0.086°. ``line_ratio=0``,
-``edge_on_deg=0`` (and :data:`MAPPING_ENGINE_VALUES`, which maps built from many scans use)
-is PCL's model.
+``edge_on_deg=0`` (and :data:`MAPPING_ENGINE_VALUES`, which maps built from many scans use,
+with ``line_support=0``) is PCL's model.
 Outlier-mixture constants d1, d2 from
 ``outlier_ratio`` (0.55) and the resolution; a source point ``x`` moved to ``x'`` scores
 ``Σ_k -d1 exp(-d2/2 q_k^T Σ_k^-1 q_k)``, ``q_k = x' - μ_k``, summed over the neighbour voxels of
@@ -99,15 +107,14 @@ Reductions are in fixed chunks summed in order, so results do not depend on ``nu
 Known limits: scan-to-scan registration matches scan patterns as well as geometry. With
 ``line_ratio=0`` a 0.03° sway of the simulated roadside pole came out as 2-4 cm of translation
 (the ground rings of a tilted sensor move like a translation); the line rule removes that
-(at most 3.4 mm). Two sweeps of the moving vehicle's VLP-16 2.8 m apart still come out
-0.08-0.11° (median per seed) off, mostly pitch, with or without the rules and even with the
-ground voxels made exactly planar (its ground is a few rings metres apart; what is left of
-its walls is sampled by the same rings from a different distance): sweep-to-sweep odometry
-of a 16-beam sensor does not reach 0.02°. Vehicle-to-roadside scans miss the goal in 11 of
-50 simulated frames: 5 just past it (at most 7.1 mm / 0.027°), 6 in frames with weak geometry
-(translation information ratio 0.07-0.15; up to 19 mm / 0.09°), where the bias comes from
-well-sampled voxels on the traffic, whose sides the two sensors (8-14 m apart, 1.6 m and
-5.4 m high) see differently; without traffic 46 of 50 frames meet it. Aligning to a map of
+(at most 3.4 mm). Two sweeps of the moving vehicle's VLP-16 2.8 m apart come out 0.03°
+(median) off, mostly pitch; the goal (0.02°) is met in about a fifth of the 50 simulated
+pairs. Most of what is left is the traffic, which moves up to 3 m between the sweeps: the
+same pairs with the traffic removed meet it in half of the frames (noise-free: the same).
+Vehicle-to-roadside scans miss the goal in 4 of 50 simulated frames, seed 3 frames 6-9
+(10-12 mm, horizontal, weak geometry: translation information ratio 0.07-0.15): well-sampled
+voxels on the traffic, whose sides the two sensors (8-14 m apart, 1.6 m and 5.4 m high) see
+differently; without the traffic those frames come out at 2.7-5.2 mm. Aligning to a map of
 several sweeps (what the map builder does) or to the static scene does not show these.
 """
 
@@ -136,7 +143,8 @@ MIN_SOURCE_POINTS = 10
 # Engine values the map builder and the localizer were tuned on (their gates and health
 # thresholds are relative to scores under these). They apply them over NdtOptions' defaults,
 # so a change of a default for pairwise registration does not silently retune them.
-MAPPING_ENGINE_VALUES: dict = {"min_points_per_voxel": 6, "line_ratio": 0.0, "edge_on_deg": 0.0}
+MAPPING_ENGINE_VALUES: dict = {"min_points_per_voxel": 6, "line_ratio": 0.0, "edge_on_deg": 0.0,
+                               "line_support": 0}
 
 
 @dataclass(frozen=True)
@@ -168,6 +176,10 @@ class NdtOptions:
     # the line of sight within this angle (a beam's scan cone, voxel_gaussians docstring) get
     # no Gaussian; no effect on a map without a viewpoint; None = the map's (0, off)
     edge_on_deg: float | None = 1.0
+    # with the line rule: a line voxel whose block of (2·line_support+1)³ voxels is planar
+    # gets a surface Gaussian (that plane's normal) instead of none (voxel_gaussians
+    # docstring); 0 = line voxels get none; None = the map's (0)
+    line_support: int | None = 1
     coarse_max_points: int = 4000            # source points used at coarse levels (stride subsample)
     coarse_points_scale: float = 2.0         # level r uses coarse_max_points * min(1, scale / r)
     min_overlap: float = 0.1                 # fraction of source points near a map voxel
@@ -188,7 +200,7 @@ class NdtOptions:
         optimum of that objective rather than stopping at ndt_omp's 1 cm step test)."""
         kw = dict(resolution=1.0, coarse_to_fine=(), neighbor_search="DIRECT7", outlier_ratio=0.55,
                   min_points_per_voxel=6, eigenvalue_ratio=0.01, line_ratio=0.0,
-                  edge_on_deg=0.0)
+                  edge_on_deg=0.0, line_support=0)
         kw.update(overrides)
         return cls(**kw)
 
@@ -218,6 +230,10 @@ class NdtOptions:
             raise UsageError(f"line_ratio must be in [0, 1), got {self.line_ratio}")
         if self.edge_on_deg is not None and not 0.0 <= self.edge_on_deg < 90.0:
             raise UsageError(f"edge_on_deg must be in [0, 90), got {self.edge_on_deg}")
+        if self.line_support is not None and not (isinstance(self.line_support, int)
+                                                  and 0 <= self.line_support <= 3):
+            raise UsageError(f"line_support must be a whole number of voxels from 0 to 3, "
+                             f"got {self.line_support}")
 
 
 @dataclass
@@ -317,6 +333,7 @@ class NdtMap:
         self.eigenvalue_ratio = float(eigenvalue_ratio)
         self.line_ratio = float(line_ratio)
         self.edge_on_deg = 0.0  # the map's own: off (NdtOptions.edge_on_deg turns it on)
+        self.line_support = 0  # the map's own: off (NdtOptions.line_support turns it on)
         self.viewpoint = None if viewpoint is None else np.asarray(viewpoint, float).reshape(3)
         if self.viewpoint is not None and not np.all(np.isfinite(self.viewpoint)):
             raise UsageError(f"viewpoint must be three finite numbers, got {viewpoint}")
@@ -324,20 +341,20 @@ class NdtMap:
         if not np.all(np.isfinite(self.grid_origin)):
             raise UsageError(f"grid_origin must be three finite numbers, got {grid_origin}")
         self._built = sorted(set(res))
-        # (resolution, min points, eigenvalue ratio, line ratio) -> level; the built ones plus
-        # derived ones
-        self._levels: dict[tuple[float, int, float, float], VoxelLevel] = {
+        # (resolution, min points, eigenvalue ratio, line ratio, edge-on angle, line support)
+        # -> level; the built ones plus derived ones
+        self._levels: dict[tuple[float, int, float, float, float, int], VoxelLevel] = {
             self._key(r): VoxelLevel(r, min_points_per_voxel=self.min_points_per_voxel,
                                      eigenvalue_ratio=self.eigenvalue_ratio, origin=self.grid_origin,
                                      covariance_model=self.covariance_model,
                                      line_ratio=self.line_ratio, viewpoint=self.viewpoint,
-                                     edge_on_deg=self.edge_on_deg)
+                                     edge_on_deg=self.edge_on_deg, line_support=self.line_support)
             for r in self._built}
 
-    def _key(self, r: float) -> tuple[float, int, float, float, float]:
+    def _key(self, r: float) -> tuple[float, int, float, float, float, int]:
         """The cache key of a built level (the map's own regularisation)."""
         return (r, self.min_points_per_voxel, self.eigenvalue_ratio, self.line_ratio,
-                self.edge_on_deg)
+                self.edge_on_deg, self.line_support)
 
     @classmethod
     def build(cls, points_xyz: np.ndarray, resolutions: Sequence[float] | float, *,
@@ -399,17 +416,18 @@ class NdtMap:
 
     def level(self, resolution: float, min_points_per_voxel: int | None = None,
               eigenvalue_ratio: float | None = None, line_ratio: float | None = None,
-              edge_on_deg: float | None = None) -> VoxelLevel:
+              edge_on_deg: float | None = None, line_support: int | None = None) -> VoxelLevel:
         """The voxel level at ``resolution`` (derived from a finer built level if needed);
         ``None`` regularisation settings are the map's. ``edge_on_deg`` has no effect on a
-        map without a viewpoint."""
+        map without a viewpoint, ``line_support`` none without the line rule."""
         mp = self.min_points_per_voxel if min_points_per_voxel is None else int(min_points_per_voxel)
         er = self.eigenvalue_ratio if eigenvalue_ratio is None else float(eigenvalue_ratio)
         lr_ = self.line_ratio if line_ratio is None else float(line_ratio)
         ed = self.edge_on_deg if edge_on_deg is None or self.viewpoint is None else float(edge_on_deg)
+        ls = self.line_support if line_support is None or lr_ == 0 else int(line_support)
         r = float(resolution)
-        for (lr, lmp, ler, llr, led), lvl in self._levels.items():
-            if _same(lr, r) and lmp == mp and ler == er and llr == lr_ and led == ed:
+        for (lr, lmp, ler, llr, led, lls), lvl in self._levels.items():
+            if _same(lr, r) and lmp == mp and ler == er and llr == lr_ and led == ed and lls == ls:
                 return lvl
         if mp < 3:
             raise UsageError(f"min_points_per_voxel must be at least 3, got {mp}")
@@ -419,8 +437,8 @@ class NdtMap:
             if f >= 1 - 1e-9 and abs(f - round(f)) < 1e-6:
                 src = self._levels[self._key(b)]
                 lvl = src.coarsened(int(round(f)), min_points_per_voxel=mp, eigenvalue_ratio=er,
-                                    line_ratio=lr_, edge_on_deg=ed)
-                self._levels[(r, mp, er, lr_, ed)] = lvl
+                                    line_ratio=lr_, edge_on_deg=ed, line_support=ls)
+                self._levels[(r, mp, er, lr_, ed, ls)] = lvl
                 return lvl
         raise RegistrationError(
             f"the NDT map has resolutions {', '.join(f'{b:g}' for b in self._built)} m and "
@@ -431,7 +449,7 @@ class NdtMap:
         alignments do not pay for it (after ``add_points`` the lists are rebuilt on use)."""
         for r in options.levels():
             lvl = self.level(r, options.min_points_per_voxel, options.eigenvalue_ratio,
-                             options.line_ratio, options.edge_on_deg)
+                             options.line_ratio, options.edge_on_deg, options.line_support)
             lvl.neighbor_lists(options.neighbor_search)
 
 
@@ -665,7 +683,7 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
     levels = opts.levels()
     t_start = time.perf_counter()
     lvls = [target_map.level(r, opts.min_points_per_voxel, opts.eigenvalue_ratio, opts.line_ratio,
-                             opts.edge_on_deg) for r in levels]
+                             opts.edge_on_deg, opts.line_support) for r in levels]
     t_levels = time.perf_counter()
     if lvls[-1].num_gaussians == 0:
         raise RegistrationError(
@@ -770,14 +788,15 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
 def score_pose(source_xyz: np.ndarray, target_map: NdtMap, T_target_source: np.ndarray,
                resolution: float | None = None, neighbor_search: str = "DIRECT7",
                outlier_ratio: float = 0.55, line_ratio: float | None = None,
-               edge_on_deg: float | None = None) -> tuple[float, float]:
+               edge_on_deg: float | None = None,
+               line_support: int | None = None) -> tuple[float, float]:
     """``(transform_probability, nvtl)`` of one pose, no optimisation (one kernel pass).
 
     ``resolution`` defaults to the map's finest; see the module docstring for definitions.
     ``line_ratio`` None scores the map's own Gaussians (line rule off unless the map was built
     with one, which is what the localizer's gates were tuned on); pass
-    ``NdtOptions().line_ratio`` (and ``edge_on_deg``) for the figures :func:`ndt_align` reports
-    with its defaults."""
+    ``NdtOptions().line_ratio`` (and ``edge_on_deg``, ``line_support``) for the figures
+    :func:`ndt_align` reports with its defaults."""
     if neighbor_search not in NEIGHBOR_SEARCHES:
         raise UsageError(f"neighbor_search must be one of {', '.join(NEIGHBOR_SEARCHES)}")
     src = _check_points(source_xyz, "source cloud")
@@ -785,7 +804,8 @@ def score_pose(source_xyz: np.ndarray, target_map: NdtMap, T_target_source: np.n
         raise RegistrationError("the source cloud is empty")
     T = _check_init(T_target_source)
     r = target_map.resolutions[0] if resolution is None else float(resolution)
-    ev = _Evaluator(src, target_map.level(r, line_ratio=line_ratio, edge_on_deg=edge_on_deg),
+    ev = _Evaluator(src, target_map.level(r, line_ratio=line_ratio, edge_on_deg=edge_on_deg,
+                                          line_support=line_support),
                     neighbor_search, outlier_ratio)
     score, nvtl_sum, nb, _, _, _ = ev.metrics(T)
     return float(score / len(src)), float(nvtl_sum / nb) if nb else 0.0

@@ -29,6 +29,17 @@ extends between the lines), and another sensor's points pull towards the target'
 The clamp was designed for one degenerate direction (a plane), not two. Tested on the
 eigenvalues before the clamp; 0 (off) unless asked for (``NdtOptions.line_ratio`` asks).
 
+Line support (``line_support`` > 0 voxels, with the line rule on): a line voxel's surface is
+measured where it is sampled, in the (2·support+1)³ block of voxels around it (all their points
+together). When that block is planar (``PLANAR_RATIO``, and not itself a line) and the voxel's
+line lies in its plane (within ``LINE_IN_PLANE_DEG``), the voxel gets a *surface* Gaussian
+instead of none: its own mean, the block's normal with the voxel's own spread along it (clamped
+as usual), and in the plane the line's spread in both directions. That is the model NDT means
+(the distribution of the surface in the voxel), not of the scan lines. Without it the ground
+of a 16-beam scan, a few rings metres apart, has almost no Gaussians, and another sensor's
+points are held in height only by walls: the pitch and roll of a vehicle scan drift (measured
+on the simulator, bench/bench_ndt.py: vehicle-to-vehicle median 0.086° -> 0.03°).
+
 Edge-on voxels (``viewpoint`` given and ``edge_on_deg`` > 0): for a level built from one scan
 taken at ``viewpoint``, a planar voxel (smallest eigenvalue below ``PLANAR_RATIO`` of the
 middle one) whose plane contains the line of sight from the viewpoint within ``edge_on_deg``
@@ -46,11 +57,14 @@ import numpy as np
 
 from . import _kernels as K
 
-__all__ = ["COVARIANCE_MODELS", "PLANAR_RATIO", "VoxelLevel", "pack_ijk_limit"]
+__all__ = ["COVARIANCE_MODELS", "LINE_IN_PLANE_DEG", "PLANAR_RATIO", "VoxelLevel", "pack_ijk_limit"]
 
 pack_ijk_limit = 1 << 20
 # a voxel counts as planar (its normal is defined) when λ0 < PLANAR_RATIO · λ1
 PLANAR_RATIO = 0.1
+# a line voxel takes its support block's plane only if its line lies within this of the plane
+LINE_IN_PLANE_DEG = 10.0
+_SXX_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 # "pcl": PCL 1.13 / master, unbiased covariance, round-off-negative eigenvalues clamped (ours).
 # "ndt_omp": koide3/ndt_omp's older PCL copy: the ML covariance times (n-1)/n, i.e.
@@ -64,7 +78,7 @@ class VoxelLevel:
     def __init__(self, resolution: float, *, min_points_per_voxel: int = 6,
                  eigenvalue_ratio: float = 0.01, origin=(0.0, 0.0, 0.0),
                  covariance_model: str = "pcl", line_ratio: float = 0.0,
-                 viewpoint=None, edge_on_deg: float = 0.0) -> None:
+                 viewpoint=None, edge_on_deg: float = 0.0, line_support: int = 0) -> None:
         if covariance_model not in COVARIANCE_MODELS:
             from ..errors import UsageError
 
@@ -77,6 +91,7 @@ class VoxelLevel:
         self.min_points_per_voxel = int(min_points_per_voxel)
         self.eigenvalue_ratio = float(eigenvalue_ratio)
         self.line_ratio = float(line_ratio)
+        self.line_support = int(line_support)  # voxels around a line voxel (module docstring)
         # the sensor origin of a single-scan level (same frame as the points), or None
         self.viewpoint = (None if viewpoint is None
                           else np.asarray(viewpoint, dtype=np.float64).reshape(3).copy())
@@ -126,8 +141,7 @@ class VoxelLevel:
         rel = points_xyz - (self.origin + ijk * r)  # relative to the voxel corner: small numbers
         n = np.bincount(inv, minlength=len(uniq)).astype(np.int64)
         s = np.stack([np.bincount(inv, rel[:, a], len(uniq)) for a in range(3)], axis=1)
-        pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-        sxx = np.stack([np.bincount(inv, rel[:, a] * rel[:, b], len(uniq)) for a, b in pairs],
+        sxx = np.stack([np.bincount(inv, rel[:, a] * rel[:, b], len(uniq)) for a, b in _SXX_PAIRS],
                        axis=1)
         return self._add_sums(uniq, n, s, sxx)
 
@@ -146,6 +160,11 @@ class VoxelLevel:
 
     def _update_gaussians(self, ids: np.ndarray) -> None:
         self._neighbors = {}  # the set of valid voxels may change
+        if self.line_ratio > 0 and self.line_support > 0:
+            # a line voxel's Gaussian depends on its block: recompute the blocks around ids too
+            around = K.block_ids(np.ascontiguousarray(self.ijk[ids]), self.table_keys,
+                                 self.table_vals, self.line_support)
+            ids = np.unique(np.concatenate([ids, around[around >= 0]]))
         n = self.count[ids].astype(float)
         s = self.sum[ids]
         q = self.sxx[ids]
@@ -156,37 +175,87 @@ class VoxelLevel:
         ids, n, s, q = ids[ok], n[ok], s[ok], q[ok]
         mu = s / n[:, None]
         S = np.empty((len(ids), 3, 3))
-        idx = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
         omp = self.covariance_model == "ndt_omp"
         norm = n * n / (n - 1.0) if omp else n - 1.0
-        for c, (a, b) in enumerate(idx):
+        for c, (a, b) in enumerate(_SXX_PAIRS):
             S[:, a, b] = S[:, b, a] = (q[:, c] - n * mu[:, a] * mu[:, b]) / norm
         lam, vec = np.linalg.eigh(S)
         lmax = lam[:, 2]
         good = np.isfinite(lmax) & (lmax > 0)
         if omp:  # ndt_omp drops (not clamps) voxels with a negative eigenvalue
             good &= (lam[:, 0] >= 0) & (lam[:, 1] >= 0)
+        line = np.zeros(len(ids), dtype=bool)
         if self.line_ratio > 0:  # points along a line: a scan-pattern tube (module docstring)
-            good &= lam[:, 1] >= self.line_ratio * lmax
+            line = good & (lam[:, 1] < self.line_ratio * lmax)
+            good &= ~line
         if self.viewpoint is not None and self.edge_on_deg > 0:  # a beam's scan cone (docstring)
             sight = mu + self.origin + self.ijk[ids] * self.resolution - self.viewpoint
             sight /= np.maximum(np.linalg.norm(sight, axis=1), 1e-12)[:, None]
             cos_n = np.abs(np.einsum("ni,ni->n", vec[:, :, 0], sight))
             edge_on = (lam[:, 0] < PLANAR_RATIO * lam[:, 1]) & (cos_n < np.sin(np.radians(self.edge_on_deg)))
             good &= ~edge_on
+        ids_all, mu_all, lam_all, vec_all = ids, mu, lam, vec
         lam = np.maximum(lam, self.eigenvalue_ratio * lmax[:, None])
         with np.errstate(divide="ignore", invalid="ignore"):
             C = np.einsum("nij,nj,nkj->nik", vec, 1.0 / lam, vec)
         ids, mu, C = ids[good], mu[good], C[good]
         self.means[ids] = mu + self.origin + self.ijk[ids] * self.resolution
-        self.icov[ids] = np.stack([C[:, a, b] for a, b in idx], axis=1)
+        self.icov[ids] = np.stack([C[:, a, b] for a, b in _SXX_PAIRS], axis=1)
+        self.valid[ids] = 1
+        if self.line_support > 0 and line.any():
+            self._line_surfaces(ids_all[line], mu_all[line], lam_all[line], vec_all[line], S[line])
+
+    def _line_surfaces(self, ids: np.ndarray, mu: np.ndarray, lam: np.ndarray, vec: np.ndarray,
+                       S: np.ndarray) -> None:
+        """Surface Gaussians for line voxels whose support block is a plane (module docstring).
+        ``mu`` is relative to each voxel's corner, ``S`` its covariance, ``lam``/``vec`` its
+        eigen-decomposition."""
+        r = self.resolution
+        block = K.block_ids(np.ascontiguousarray(self.ijk[ids]), self.table_keys, self.table_vals,
+                            self.line_support)
+        rows, cols = np.nonzero(block >= 0)
+        j = block[rows, cols]
+        d = (self.ijk[j] - self.ijk[ids][rows]) * r  # block voxel corner relative to this corner
+        nj, sj, qj = self.count[j].astype(float), self.sum[j], self.sxx[j]
+        m = len(ids)
+        N = np.bincount(rows, nj, m)
+        Sw = np.stack([np.bincount(rows, sj[:, a] + nj * d[:, a], m) for a in range(3)], axis=1)
+        Q = np.empty((m, 3, 3))
+        for c, (a, b) in enumerate(_SXX_PAIRS):  # Σ(x - o)(x - o)^T moved to this corner
+            Q[:, a, b] = Q[:, b, a] = np.bincount(
+                rows, qj[:, c] + sj[:, a] * d[:, b] + d[:, a] * sj[:, b] + nj * d[:, a] * d[:, b], m)
+        muN = Sw / N[:, None]
+        SN = (Q - N[:, None, None] * np.einsum("ni,nj->nij", muN, muN)) / (N - 1.0)[:, None, None]
+        lamN, vecN = np.linalg.eigh(SN)
+        normal, along = vecN[:, :, 0], vec[:, :, 2]
+        good = ((lamN[:, 0] < PLANAR_RATIO * lamN[:, 1])
+                & (lamN[:, 1] >= self.line_ratio * lamN[:, 2])
+                & (np.abs(np.einsum("ni,ni->n", along, normal)) < np.sin(np.radians(LINE_IN_PLANE_DEG))))
+        centre = mu + self.origin + self.ijk[ids] * r
+        if self.viewpoint is not None and self.edge_on_deg > 0:  # the block's plane edge-on
+            sight = centre - self.viewpoint
+            sight /= np.maximum(np.linalg.norm(sight, axis=1), 1e-12)[:, None]
+            good &= np.abs(np.einsum("ni,ni->n", normal, sight)) >= np.sin(np.radians(self.edge_on_deg))
+        if not good.any():
+            return
+        ids, centre, normal, along, S = ids[good], centre[good], normal[good], along[good], S[good]
+        spread = lam[good, 2]
+        along = along - np.einsum("ni,ni->n", along, normal)[:, None] * normal
+        along /= np.linalg.norm(along, axis=1)[:, None]
+        across = np.cross(normal, along)
+        thick = np.maximum(np.einsum("ni,nij,nj->n", normal, S, normal), self.eigenvalue_ratio * spread)
+        C = ((np.einsum("ni,nj->nij", along, along) + np.einsum("ni,nj->nij", across, across))
+             / spread[:, None, None] + np.einsum("ni,nj->nij", normal, normal) / thick[:, None, None])
+        self.means[ids] = centre
+        self.icov[ids] = np.stack([C[:, a, b] for a, b in _SXX_PAIRS], axis=1)
         self.valid[ids] = 1
 
     # -- derived levels -----------------------------------------------------------------
     def coarsened(self, factor: int, *, min_points_per_voxel: int | None = None,
                   eigenvalue_ratio: float | None = None,
                   line_ratio: float | None = None,
-                  edge_on_deg: float | None = None) -> VoxelLevel:
+                  edge_on_deg: float | None = None,
+                  line_support: int | None = None) -> VoxelLevel:
         """The level with voxels ``factor`` times larger, from these sums (exact); factor 1
         with other regularisation settings re-derives the Gaussians of the same voxels."""
         out = VoxelLevel(
@@ -197,7 +266,8 @@ class VoxelLevel:
             origin=self.origin, covariance_model=self.covariance_model,
             line_ratio=self.line_ratio if line_ratio is None else line_ratio,
             viewpoint=self.viewpoint,
-            edge_on_deg=self.edge_on_deg if edge_on_deg is None else edge_on_deg)
+            edge_on_deg=self.edge_on_deg if edge_on_deg is None else edge_on_deg,
+            line_support=self.line_support if line_support is None else line_support)
         nv = self.n_voxels
         if nv == 0:
             return out
@@ -210,9 +280,8 @@ class VoxelLevel:
         s = self.sum[:nv]
         q = self.sxx[:nv]
         s2 = s + n[:, None] * d
-        pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
         q2 = np.stack([q[:, c] + s[:, a] * d[:, b] + d[:, a] * s[:, b] + n * d[:, a] * d[:, b]
-                       for c, (a, b) in enumerate(pairs)], axis=1)
+                       for c, (a, b) in enumerate(_SXX_PAIRS)], axis=1)
         m = len(uniq)
         cn = np.bincount(inv, n, m).round().astype(np.int64)
         cs = np.stack([np.bincount(inv, s2[:, a], m) for a in range(3)], axis=1)
