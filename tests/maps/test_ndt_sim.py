@@ -120,9 +120,9 @@ def vehicle_pair():
 def test_vehicle_sweep_to_vehicle_sweep(vehicle_pair, line_support):
     """A 16-beam sweep's ground is a few rings metres apart, one line per voxel: dropped (line
     support 0), nothing holds the pitch but walls; with the default line support those voxels
-    take their block's plane (voxel_gaussians docstring). Measured 2.2 mm / 0.027° vs
-    15 mm / 0.134° without (bench/bench_ndt.py --sim-only has 50 such pairs; the goal, 0.02°,
-    is met in about a fifth of them: the moving traffic is the rest of the error)."""
+    take their block's plane (voxel_gaussians docstring). Measured 2.4 mm / 0.009° vs
+    15 mm / 0.134° without (bench/bench_ndt.py --sim-only has 50 such pairs: two thirds meet
+    the goal; the moving traffic is the rest of the error)."""
     from v2imap.maps.ndt import NdtOptions
 
     (tgt, T_a), (src, T_b) = vehicle_pair
@@ -133,6 +133,6 @@ def test_vehicle_sweep_to_vehicle_sweep(vehicle_pair, line_support):
     assert r.converged, r.reason
     dt, dr = _err(T_true, r.T_target_source)
     if line_support is None:
-        assert dt <= 0.005 and dr <= 0.035, (dt, dr)
+        assert dt <= 0.005 and dr <= 0.02, (dt, dr)
     else:  # the documented pitch drift without it (keeps the rule's reason checkable)
         assert dr > 0.08, dr

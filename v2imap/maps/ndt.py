@@ -29,13 +29,15 @@ one or two scan lines grazing the voxel (most ground voxels beyond ~10 m); clamp
 become tubes along the target's scan lines, and another scan's points, which lie elsewhere on
 the same surface, are pulled onto those lines: a bias of the optimum, not noise.
 Instead (``line_support`` = 1, on by default) such a voxel gets a surface Gaussian when the
-3×3×3 block of voxels around it is planar: that plane's normal, the line's spread in the
-plane (voxel_gaussians docstring); otherwise none. Dropping them outright (``line_support=0``,
-the previous default) leaves a 16-beam scan's ground with almost no Gaussians: on the
-simulated pairs, vehicle-to-vehicle median 0.086° -> 0.034°, vehicle-to-roadside 39 -> 46 of
-50 within 5 mm / 0.02°; on the HDL-32 pair 0.98 -> 1.07 cm / 0.043 -> 0.031° from REFERENCE's
-optimum (which itself moves 0.6-19 mm with the grid origin, bench/bench_ndt.py). The line
-rule alone (before line support), measured on
+3×3×3 block of voxels around it is planar: that plane's normal, the line's spread along it,
+almost no information across it in the plane (voxel_gaussians docstring); otherwise none.
+Dropping them outright (``line_support=0``, the previous default) leaves a 16-beam scan's
+ground with almost no Gaussians: on the simulated pairs, vehicle-to-vehicle median 0.086° ->
+0.015° and 0 -> 33 of 50 within 5 mm / 0.02° (all 50 on the same scenes without traffic),
+vehicle-to-roadside 39 -> 46 of 50; on the HDL-32 pair 0.98 -> 1.32 cm / 0.043 -> 0.035° from
+REFERENCE's optimum, 0.97 -> 0.81 cm from small_gicp's reference translation (the two
+references are 1.24 cm / 0.25° apart; the NDT optimum moves 0.6-19 mm with the grid origin,
+bench/bench_ndt.py). The line rule alone (before line support), measured on
 simulated scan pairs with exact truth (bench/bench_ndt.py, seeds 0-4 x 10 frames, PCL's model
 -> this): one roadside sweep to another 0.5 s later, median 29 -> 1.4 mm, 0/50 -> 50/50 within
 5 mm / 0.02°; a vehicle VLP-16 sweep to a roadside HDL-32E sweep, median 3.4 mm / 0.028° ->
@@ -107,14 +109,14 @@ Reductions are in fixed chunks summed in order, so results do not depend on ``nu
 Known limits: scan-to-scan registration matches scan patterns as well as geometry. With
 ``line_ratio=0`` a 0.03° sway of the simulated roadside pole came out as 2-4 cm of translation
 (the ground rings of a tilted sensor move like a translation); the line rule removes that
-(at most 3.4 mm). Two sweeps of the moving vehicle's VLP-16 2.8 m apart come out 0.03°
-(median) off, mostly pitch; the goal (0.02°) is met in about a fifth of the 50 simulated
-pairs. Most of what is left is the traffic, which moves up to 3 m between the sweeps: the
-same pairs with the traffic removed meet it in half of the frames (noise-free: the same).
-Vehicle-to-roadside scans miss the goal in 4 of 50 simulated frames, seed 3 frames 6-9
-(10-12 mm, horizontal, weak geometry: translation information ratio 0.07-0.15): well-sampled
-voxels on the traffic, whose sides the two sensors (8-14 m apart, 1.6 m and 5.4 m high) see
-differently; without the traffic those frames come out at 2.7-5.2 mm. Aligning to a map of
+(at most 3.4 mm). Two sweeps of the moving vehicle's VLP-16 2.8 m apart meet the goal in 33
+of 50 simulated pairs (median 2.4 mm / 0.015°, worst 12 mm / 0.06°, mostly pitch); the rest
+is the traffic, which moves up to 3 m between the sweeps: the same scenes without traffic
+meet it in 50 of 50. Vehicle-to-roadside scans miss the goal in 4 of 50 simulated frames,
+seed 3 frames 6-9 (10 mm, horizontal, weak geometry: translation information ratio
+0.07-0.15): well-sampled voxels on the traffic, whose sides the two sensors (8-14 m apart,
+1.6 m and 5.4 m high) see differently; without the traffic the 10 frames of seed 3 all meet
+it (at most 3.7 mm / 0.008°). Aligning to a map of
 several sweeps (what the map builder does) or to the static scene does not show these.
 """
 

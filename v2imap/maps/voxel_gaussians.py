@@ -34,11 +34,16 @@ measured where it is sampled, in the (2·support+1)³ block of voxels around it 
 together). When that block is planar (``PLANAR_RATIO``, and not itself a line) and the voxel's
 line lies in its plane (within ``LINE_IN_PLANE_DEG``), the voxel gets a *surface* Gaussian
 instead of none: its own mean, the block's normal with the voxel's own spread along it (clamped
-as usual), and in the plane the line's spread in both directions. That is the model NDT means
-(the distribution of the surface in the voxel), not of the scan lines. Without it the ground
-of a 16-beam scan, a few rings metres apart, has almost no Gaussians, and another sensor's
-points are held in height only by walls: the pitch and roll of a vehicle scan drift (measured
-on the simulator, bench/bench_ndt.py: vehicle-to-vehicle median 0.086° -> 0.03°).
+as usual), the line's spread along the line, and across the line, in the plane, as little
+information as the clamp allows (``eigenvalue_ratio`` of the along-line one): the line says
+where the surface is along the normal, not where on the plane, so another scan's lines
+elsewhere on the same plane are not pulled onto this one. That is the model NDT means (the
+distribution of the surface in the voxel), not of the scan lines. Without it the ground of a
+16-beam scan, a few rings metres apart, has almost no Gaussians, and another sensor's points
+are held in height only by walls; with the line's spread across it too (a round patch), far
+walls pull the other scan's rings onto this scan's heights, which at 30 m is a pitch
+(measured on the simulator, bench/bench_ndt.py, vehicle-to-vehicle median: dropped 0.086°,
+round patch 0.034°, this 0.015°).
 
 Edge-on voxels (``viewpoint`` given and ``edge_on_deg`` > 0): for a level built from one scan
 taken at ``viewpoint``, a planar voxel (smallest eigenvalue below ``PLANAR_RATIO`` of the
@@ -244,8 +249,13 @@ class VoxelLevel:
         along /= np.linalg.norm(along, axis=1)[:, None]
         across = np.cross(normal, along)
         thick = np.maximum(np.einsum("ni,nij,nj->n", normal, S, normal), self.eigenvalue_ratio * spread)
-        C = ((np.einsum("ni,nj->nij", along, along) + np.einsum("ni,nj->nij", across, across))
-             / spread[:, None, None] + np.einsum("ni,nj->nij", normal, normal) / thick[:, None, None])
+        # across the line, in the plane, the line says nothing about where the surface is:
+        # that direction gets the least information the clamp allows (eigenvalue_ratio of
+        # the along-line one), so another scan's lines elsewhere on the plane are not pulled
+        # onto this one (module docstring)
+        C = (np.einsum("ni,nj->nij", along, along) / spread[:, None, None]
+             + np.einsum("ni,nj->nij", across, across) * (self.eigenvalue_ratio / spread)[:, None, None]
+             + np.einsum("ni,nj->nij", normal, normal) / thick[:, None, None])
         self.means[ids] = centre
         self.icov[ids] = np.stack([C[:, a, b] for a, b in _SXX_PAIRS], axis=1)
         self.valid[ids] = 1
