@@ -3,6 +3,8 @@ parked car whose sparse rings split into pieces smaller than a cluster."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -53,6 +55,29 @@ def test_fragments_along_the_ray_join_into_one_car_and_across_it_do_not():
     across = _pieces(np.array([-ray[1], ray[0]]))
     boxes = _cluster_boxes(across, ground, sensor, o, static=True)
     assert all(b.extra["num_points"] < 9 for b in boxes)
+
+
+def test_a_truck_side_seen_as_ring_columns_joins_into_one_truck():
+    """A parked 9.6 m truck seen at a grazing angle from 31-40 m (the case of seed 57): its
+    side gives one 3-point column per ring (z 2.0-2.8 m), 1.3 m apart along the ray, each
+    too small to be a cluster. Linked, they are one truck (the Car super-class counts
+    trucks): visible length 7.8 m, completed to the truck's width away from the sensor."""
+    from v2imap.detect.boxes import Box3D
+    from v2imap.detect.iou import bev_iou
+
+    xs = 30.5 + 1.3 * np.arange(7)
+    pts = np.array([[x, 4.15, z] for x in xs for z in (2.0, 2.4, 2.8)])
+    ground = np.zeros(len(pts))
+    sensor = np.zeros(2)
+    o = BackgroundOptions(free_space=False)
+    assert _cluster_boxes(pts, ground, sensor, replace(o, ring_link=False), static=True) == []
+    (box,) = _cluster_boxes(pts, ground, sensor, o, static=True)
+    assert box.label == "Truck" and box.extra["num_points"] == 21
+    assert box.extra["visible_lw"][0] == pytest.approx(7.8)
+    np.testing.assert_allclose(box.size_lwh[:2], [7.8, 2.5])
+    truth = Box3D([34.8, 5.4, 1.75], [9.6, 2.5, 3.5], 0.0, "Truck", 1.0)
+    iou = float(bev_iou(boxes_to_array([truth]), boxes_to_array([box]))[0, 0])
+    assert iou == pytest.approx(7.8 / 9.6, abs=0.01)
 
 
 @pytest.fixture(scope="module")

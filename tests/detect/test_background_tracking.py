@@ -54,6 +54,44 @@ def test_tracker_keeps_a_car_through_sparse_and_empty_scans():
     assert once[1].boxes == []
 
 
+def _lagging_track(gain):
+    """A car at 8 m/s whose first well-seen box is 0.4 m ahead (a misfit: the track measures
+    4 m/s), then seen sparsely (8 points, right heading, centred on the car) for 8 scans."""
+    truth = [np.array([10.0 + 0.8 * k, 5.0]) for k in range(10)]
+    first = _car(truth[0][0] + 0.4, 5.0)
+    frames = [Detections(0, "lidar", [first]), Detections(DT, "lidar", [_car(*truth[1])])]
+    frames += [Detections(k * DT, "lidar", [_car(*truth[k], n=8)]) for k in range(2, 10)]
+    out = track_detections(frames, options=TrackOptions(sparse_gain=gain))
+    return [float(np.linalg.norm(o.boxes[0].center_xyz[:2] - t)) for o, t in zip(out, truth, strict=True)], out
+
+
+def test_sparse_boxes_on_the_track_axis_correct_a_lagging_track():
+    err, out = _lagging_track(0.5)
+    assert all(o.boxes[0].extra.get("tracked") == "sparse" for o in out[2:])
+    # alpha-beta (alpha 0.5, beta 1/6): the 0.4 m/scan lag is taken up within a few scans;
+    # worst error 0.27 m (scan 3), 0.15 m at scan 6, 0.02 m at scan 9
+    assert max(err[2:]) < 0.3 and max(err[6:]) < 0.16 and err[-1] < 0.05, np.round(err, 3)
+    # without the update the track stays at its 4 m/s prediction and drags behind until only
+    # the centroid rule holds it (the car's centre 4.5 / 2 - 0.3 m behind its points' centroid)
+    old, _ = _lagging_track(0.0)
+    assert old[-1] == pytest.approx(4.5 / 2 - 0.3, abs=1e-6) and min(old[5:]) > 1.5, np.round(old, 3)
+
+
+def test_sparse_boxes_of_a_parked_car_leave_its_place():
+    # a parked car's sparse boxes (map points) 1.2 m along its axis: a wrong growth direction,
+    # not motion; the track stays where the well-seen box put it
+    well = _car(20.0, -3.0)
+    well.extra["static"] = True
+    sparse = _car(21.2, -3.0, n=8)
+    sparse.extra.update(static=True, centroid_xy=[20.5, -3.0])
+    frames = [Detections(0, "lidar", [well]), Detections(DT, "lidar", [well])]
+    frames += [Detections(k * DT, "lidar", [sparse]) for k in range(2, 6)]
+    out = track_detections(frames)
+    for o in out[2:]:
+        assert o.boxes[0].extra["tracked"] == "sparse"
+        np.testing.assert_allclose(o.boxes[0].center_xyz[:2], [20.0, -3.0], atol=1e-9)
+
+
 def test_tracker_leaves_people_alone_and_works_in_a_given_frame():
     ped = Box3D([3, 3, 0.9], [0.6, 0.6, 1.7], 0.0, "Pedestrian", 0.5, extra={"num_points": 20})
     T = T_from_xyzrpy(5.0, -2.0, 4.0, 0.0, 0.0, np.radians(30.0))   # level frame <- boxes' frame

@@ -104,9 +104,14 @@ def test_simulated_car_entering_the_view_is_tracked(roadside_simulation):
                 per_car.setdefault(b.track_id, []).append(bool(x >= 0.5))
         return per_car
 
-    new, old = found(TrackOptions()), found(TrackOptions(unmeasured_speed=0.0))
+    new, old = found(TrackOptions()), found(TrackOptions(unmeasured_speed=0.0, sparse_gain=0.0))
     assert all(new[7]) and len(new[7]) == 5
     assert sum(old[7]) <= 2
+    # either correction alone keeps it: the unmeasured-speed gate accepts the well-seen box the
+    # car drove to, and the alpha-beta update of the sparse boxes (``sparse_gain``) pulls the
+    # lagging track onto them (measured: 5 of 5 each, 2 of 5 with neither)
+    assert all(found(TrackOptions(unmeasured_speed=0.0))[7])
+    assert all(found(TrackOptions(sparse_gain=0.0))[7])
     total_new = sum(map(sum, new.values()))
     total_old = sum(map(sum, old.values()))
     n_gt = sum(map(len, new.values()))

@@ -705,7 +705,8 @@ def _link_ring_pieces(clusters: list[np.ndarray], pts: np.ndarray, ground: np.nd
     shorter than a parked vehicle's ``static_min_visible``) link when two of their points
     lie on (about) one ray, within :func:`ring_gap` of each other in range and
     ``ring_link_lateral`` across; a linked group replaces its pieces only if its union is one
-    vehicle (car or van box within the class's visible extents)."""
+    vehicle (car, van or truck box within the class's visible extents: a truck's side seen
+    at a grazing angle is one column of ring hits per ring, metres apart along the ray)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
@@ -757,7 +758,7 @@ def _link_ring_pieces(clusters: list[np.ndarray], pts: np.ndarray, ground: np.nd
             if len(union) >= options.min_points:
                 box = _box_from_cluster(pts[union], float(np.median(ground[union])), sensor_xy,
                                         options, free)
-                if box is not None and box.label in ("Car", "Van"):
+                if box is not None and box.label in _MAX_VISIBLE:
                     length, width = box.extra["visible_lw"]
                     lmax, wmax = _MAX_VISIBLE[box.label]
                     if (length <= lmax and width <= wmax
@@ -1159,31 +1160,39 @@ class TrackOptions:
     static_still: bool = True      # boxes of map points (parked cars) give the track no velocity
     heading_votes: bool = True     # sparse boxes with >= well_seen_ratio x the track's best
                                    # points vote on its heading; a heading more of them agree on wins
+    sparse_gain: float = 0.5       # > 0: a sparse box of a moving vehicle that agrees with the
+                                   # track's heading pulls the track this far (alpha of an
+                                   # alpha-beta filter) from its prediction towards the box, and
+                                   # corrects the velocity by beta = alpha^2 / (2 - alpha)
 
 
 def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] | None = None,
                      options: TrackOptions = TrackOptions()) -> list[Detections]:
     """Keep vehicles detected through the frames where a static sensor sees them sparsely.
 
-    A roadside sensor is static and sees the same vehicles every 100 ms; a car that drives
-    into the shadow of a truck, or a parked car far out, is well seen in some scans and gets
-    a handful of points in others, where the single-scan box fit guesses heading, extent or
+    A roadside sensor is static and sees the same vehicles every 100 ms; a car that drives into
+    the shadow of a truck, or a parked car far out, is well seen in some scans and gets a
+    handful of points in others, where the single-scan box fit guesses heading, extent or
     growth direction wrongly. Causal tracking (each frame uses only earlier ones): vehicle
-    boxes are matched to constant-velocity predictions by Hungarian on centre distance;
-    a well-seen detection is kept as it is and updates the track (velocity from the centres
-    of well-seen boxes, class, size and heading from the best-seen one); a sparse detection is
+    boxes are matched to constant-velocity predictions by Hungarian on centre distance; a
+    well-seen detection is kept as it is and updates the track (velocity from the centres of
+    well-seen boxes, class, size and heading from the best-seen one); a sparse detection is
     replaced by the track's box at the predicted position, moved the least so that its points'
-    centroid lies inside; a confirmed track with no detection coasts for ``max_coast`` frames
-    at a reduced score. Once a track's motion is measured (``motion_*``), a detection whose
-    heading disagrees with the track's is sparse, whatever its point count, when the motion
-    runs along the track's heading and across the detection's (cars move along their body
-    axis). The track's heading is not bound to its first box: sparse detections about as well
-    seen as the track's best vote on it, and a heading that more of them agree on than on the
-    track's replaces it (``heading_votes``; the velocity from the wrong boxes is dropped too).
-    Until its velocity is measured, a track accepts a box about as well seen as its best as far
-    from its last position as ``unmeasured_speed`` allows; a box of map points (a parked car)
-    gives no velocity (``static_still``: its centres differ by fit jitter only). Pedestrians
-    and cyclists pass through untouched.
+    centroid lies inside; a sparse box of a moving vehicle (not of map points) on the track's
+    axis still measures its position: the prediction moves towards it by ``sparse_gain`` and
+    the velocity is corrected (an alpha-beta filter), so that a velocity measured on two or
+    three misfitted boxes does not leave the track lagging behind the car; a confirmed track
+    with no detection coasts for ``max_coast`` frames at a reduced score. Once a track's motion
+    is measured (``motion_*``), a detection whose heading disagrees with the track's is sparse,
+    whatever its point count, when the motion runs along the track's heading and across the
+    detection's (cars move along their body axis). The track's heading is not bound to its
+    first box: sparse detections about as well seen as the track's best vote on it, and a
+    heading that more of them agree on than on the track's replaces it (``heading_votes``; the
+    velocity from the wrong boxes is dropped too). Until its velocity is measured, a track
+    accepts a box about as well seen as its best as far from its last position as
+    ``unmeasured_speed`` allows; a box of map points (a parked car) gives no velocity
+    (``static_still``: its centres differ by fit jitter only). Pedestrians and cyclists pass
+    through untouched.
 
     ``T_track_frame[i]`` maps frame ``i``'s boxes into a frame fixed to the ground with z up
     (the level map frame); ``None``: the boxes' own frame is such a frame already."""
@@ -1288,6 +1297,22 @@ def track_detections(frames: list[Detections], T_track_frame: list[np.ndarray] |
             # sparse: the track's box at the prediction, shifted to hold the points seen now
             centre = tr["pred"].copy()
             centre[2] = b.center_xyz[2] - b.size_lwh[2] / 2 + tr["size"][2] / 2
+            if (options.sparse_gain > 0 and dt > 0 and not motion_veto
+                    and not (b.extra.get("static") and options.static_still)
+                    and _axis_diff(b.yaw, tr["yaw"]) <= np.radians(options.max_turn_deg)):
+                # A moving vehicle's sparse box on the track's axis still measures where it is:
+                # a prediction from a velocity measured on two or three boxes lags or leads by
+                # a metre within a few frames. Alpha-beta update (the steady-state constant-
+                # velocity Kalman filter; beta by Benedict-Bordner): the box moves the track
+                # part of the way and corrects its velocity, so that neither one misfit (a
+                # wrong growth direction) nor a stale velocity decides alone. A box of map
+                # points is a parked car: its prediction is its last well-seen place.
+                a = options.sparse_gain
+                innov = b.center_xyz[:2] - tr["pred"][:2]
+                centre[:2] = tr["pred"][:2] + a * innov
+                v = tr["vel"] + (a * a / (2.0 - a)) * innov / dt
+                if np.linalg.norm(v) <= options.max_speed:
+                    tr["vel"] = v
             pivot = np.asarray(b.extra.get("centroid_xy", b.center_xyz[:2]), dtype=float)
             centre[:2] += _shift_inside(centre[:2], tr["yaw"], tr["size"], pivot, margin=0.3)
             tr["centre"] = centre
