@@ -219,7 +219,15 @@ class BuildMapOptions:
         from .ndt import MAPPING_ENGINE_VALUES, NdtOptions
 
         ctf = self.static_coarse_to_fine if static else self.coarse_to_fine
-        kw = dict(MAPPING_ENGINE_VALUES, resolution=self.resolution, coarse_to_fine=tuple(ctf),
+        # Line voxels (at the map's far edge, a few sweeps deep, a voxel holds one scan line)
+        # take their block's plane as in pairwise registration (voxel_gaussians docstring):
+        # 300-frame vehicle ATE on seeds 0-7 went 1.72 / 1.72 / 2.28 / 0.64 / 2.47 / 4.60 /
+        # 1.60 / 0.75 cm -> 1.09 / 0.67 / 1.88 / 0.67 / 1.10 / 1.86 / 0.66 / 0.94 cm, the static
+        # roadside map 2.34 -> 2.20 cm RMS (bench/bench_build_map.py). The rest of the mapping
+        # engine values stay (the localizer keeps all of them).
+        engine = {k: v for k, v in MAPPING_ENGINE_VALUES.items()
+                  if k not in ("line_ratio", "line_support")}
+        kw = dict(engine, resolution=self.resolution, coarse_to_fine=tuple(ctf),
                   neighbor_search=self.neighbor_search, max_iterations=self.max_iterations,
                   num_threads=self.num_threads,
                   # the builder applies its own plausibility gates (see _register)

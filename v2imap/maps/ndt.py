@@ -142,9 +142,13 @@ NEIGHBOR_SEARCHES = ("DIRECT1", "DIRECT7", "DIRECT26", "RADIUS")
 # turns the DIRECT7 score into a ridge that Newton cannot cross (NdtMap docstring).
 DEFAULT_GRID_ORIGIN = (0.3183, 0.2718, 0.1414)
 MIN_SOURCE_POINTS = 10
-# Engine values the map builder and the localizer were tuned on (their gates and health
-# thresholds are relative to scores under these). They apply them over NdtOptions' defaults,
-# so a change of a default for pairwise registration does not silently retune them.
+# Engine values the localizer was tuned on (its gates and health thresholds are relative to
+# scores under these; the map builder takes all but the line rule and line support). They
+# apply them over NdtOptions' defaults, so a change of a default for pairwise registration
+# does not silently retune them. With line support the localizer tracked 3-4x closer on
+# held-out seeds 3-5 but recovered from a 3 m / 20° kidnap in 7 frames instead of 0 on seed 3
+# (its 2 m coarse level no longer pulled it back), so it keeps PCL's model until its gates
+# are retuned.
 MAPPING_ENGINE_VALUES: dict = {"min_points_per_voxel": 6, "line_ratio": 0.0, "edge_on_deg": 0.0,
                                "line_support": 0}
 
