@@ -59,7 +59,7 @@ import logging
 import math
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -151,6 +151,10 @@ class LocalizeOptions:
     planar_rates: bool = True             # roll/pitch rates of the motion estimate taken as 0
     reverify: bool = True                 # NVTL-only failure + local search next to the
                                           # prediction: keep tracking (not a restart)
+    refine_line_support: bool = True      # a tracked pose that passed the gates is refined
+                                          # at the final resolution with the line rule and
+                                          # line support (v2imap register's model); gates
+                                          # and recovery stay on the tuned model
     # health gates
     min_nvtl: float = 0.2                 # absolute NVTL floor (max is 2.2 at 1 m)
     nvtl_ratio: float = 0.7               # ... and vs the median of the last accepted frames
@@ -708,6 +712,15 @@ class Localizer:
         self._ndt_opts = _make_ndt_options(ndt, self.o)
         self._debug = None  # callable(stage, seeds) for diagnostics
         self._ndt_search_opts = _make_ndt_options(ndt, self.o, search=True)
+        # The refinement's model: line voxels of the map (its sparse far parts, one scan line
+        # per voxel) take their block's plane instead of being tubes along that scan's lines
+        # (voxel_gaussians docstring). Its scores are not what the gates were tuned on, and its
+        # 1 m level alone has a narrower basin (a 3 m / 20° kidnap was not pulled back), so it
+        # only refines a pose the tuned model already accepted.
+        defaults = ndt.NdtOptions()
+        self._ndt_refine_opts = replace(
+            self._ndt_opts, line_ratio=defaults.line_ratio,
+            line_support=defaults.line_support)
 
     # -- prediction ---------------------------------------------------------------------
     def predict(self, stamp_ns: int) -> np.ndarray | None:
@@ -734,6 +747,15 @@ class Localizer:
     def _align(self, pts: np.ndarray, T_init: np.ndarray, *, search: bool = False):
         return self._ndt.ndt_align(pts, self.map.ndt_map, init_T_target_source=T_init,
                                    options=self._ndt_search_opts if search else self._ndt_opts)
+
+    def _refine(self, pts: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """An accepted pose refined with the line-support model (``refine_line_support``);
+        unchanged if that does not converge next to it."""
+        if not self.o.refine_line_support:
+            return T
+        fine = self._ndt.ndt_align(pts, self.map.ndt_map, init_T_target_source=T,
+                                   options=self._ndt_refine_opts)
+        return fine.T_target_source if fine.converged and _close(fine.T_target_source, T, 0.3, 1.0) else T
 
     def _rank(self, prep: PreparedScan, T: np.ndarray) -> float:
         return float(self._score(prep.nonground_xyz, T)[1])
@@ -1020,8 +1042,8 @@ class Localizer:
         res = self._align(prep.points_xyz, fr.T_map_lidar, search=True)
         if self._gates(res, None, fr.stamp_ns, check_jump=False):
             return
-        new = self._result(fr.index, fr.stamp_ns, res.T_target_source, fr.state, fr.source,
-                           fr.reason, res, None)
+        new = self._result(fr.index, fr.stamp_ns, self._refine(prep.points_xyz, res.T_target_source),
+                           fr.state, fr.source, fr.reason, res, None)
         for name in ("T_map_lidar", "nvtl", "transform_probability", "fitness", "iterations",
                      "converged", "degenerate", "covariance", "std_xyz_m", "std_rpy_deg"):
             setattr(fr, name, getattr(new, name))
@@ -1145,7 +1167,7 @@ class Localizer:
             on_probation = self.probation > 0
             if on_probation:
                 self.probation -= 1
-            T = res.T_target_source
+            T = self._refine(prep.points_xyz, res.T_target_source)
             if settled and self.o.attitude_gain < 1.0:
                 # Roll and pitch of a car change slowly, and NDT's are its noisiest axes on a
                 # sparse roadside map: blend them with the prediction (yaw and position stay
@@ -1181,7 +1203,7 @@ class Localizer:
             # neighbourhood lands next to the prediction: the motion is consistent, so keep
             # tracking (attitude smoothing and the velocity window) from the search's pose
             # rather than restarting from it.
-            T = best.T_map_lidar
+            T = self._refine(prep.points_xyz, best.T_map_lidar)
             if self.o.attitude_gain < 1.0:
                 d = log_se3(invert_T(T_pred) @ T)
                 d[3:5] *= self.o.attitude_gain
@@ -1192,9 +1214,9 @@ class Localizer:
             fr.hypotheses = len(hyps)
             return fr
         if best is not None:
-            self._accept(best.T_map_lidar, stamp, best.result, update_velocity=False)
-            fr = self._result(idx, stamp, best.T_map_lidar, "recovered", source, why, best.result,
-                              T_pred)
+            T = self._refine(prep.points_xyz, best.T_map_lidar)
+            self._accept(T, stamp, best.result, update_velocity=False)
+            fr = self._result(idx, stamp, T, "recovered", source, why, best.result, T_pred)
             fr.hypotheses = len(hyps)
             return fr
         dt = max(0.0, (stamp - self.stamp_last) * 1e-9)

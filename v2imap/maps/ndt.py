@@ -145,10 +145,10 @@ MIN_SOURCE_POINTS = 10
 # Engine values the localizer was tuned on (its gates and health thresholds are relative to
 # scores under these; the map builder takes all but the line rule and line support). They
 # apply them over NdtOptions' defaults, so a change of a default for pairwise registration
-# does not silently retune them. With line support the localizer tracked 3-4x closer on
-# held-out seeds 3-5 but recovered from a 3 m / 20° kidnap in 7 frames instead of 0 on seed 3
-# (its 2 m coarse level no longer pulled it back), so it keeps PCL's model until its gates
-# are retuned.
+# does not silently retune them. The localizer tracks, gates and searches with these and
+# refines each accepted pose with line support (LocalizeOptions.refine_line_support): with
+# line support throughout it tracked as closely but recovered from a 3 m / 20° kidnap in 7
+# frames instead of 0 on seed 3 (the wrong pose held).
 MAPPING_ENGINE_VALUES: dict = {"min_points_per_voxel": 6, "line_ratio": 0.0, "edge_on_deg": 0.0,
                                "line_support": 0}
 
