@@ -71,6 +71,31 @@ PLANAR_RATIO = 0.1
 LINE_IN_PLANE_DEG = 10.0
 _SXX_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
+def _moved_sums(n: np.ndarray, s: np.ndarray, q: np.ndarray, d: np.ndarray):
+    """Per-voxel sums ``Σ(x - o)`` and ``Σ(x - o)(x - o)^T`` (6 columns) re-taken relative to
+    the corner ``o - d`` (``d``: each voxel's corner relative to the coarser voxel's or the
+    block's), so that sums of several voxels can be added."""
+    s2 = s + n[:, None] * d
+    q2 = np.stack([q[:, c] + s[:, a] * d[:, b] + d[:, a] * s[:, b] + n * d[:, a] * d[:, b]
+                   for c, (a, b) in enumerate(_SXX_PAIRS)], axis=1)
+    return s2, q2
+
+
+def _summed(group: np.ndarray, m: int, n: np.ndarray, s: np.ndarray, q: np.ndarray):
+    """The sums of rows with the same ``group`` index (0..m-1)."""
+    return (np.bincount(group, n, m), np.stack([np.bincount(group, s[:, a], m) for a in range(3)], axis=1),
+            np.stack([np.bincount(group, q[:, c], m) for c in range(6)], axis=1))
+
+
+def _covariances(n: np.ndarray, s: np.ndarray, q: np.ndarray, norm: np.ndarray):
+    """Means (relative to the sums' corner) and covariances ``(Σxx^T - n μμ^T) / norm``."""
+    mu = s / n[:, None]
+    S = np.empty((len(n), 3, 3))
+    for c, (a, b) in enumerate(_SXX_PAIRS):
+        S[:, a, b] = S[:, b, a] = (q[:, c] - n * mu[:, a] * mu[:, b]) / norm
+    return mu, S
+
+
 # "pcl": PCL 1.13 / master, unbiased covariance, round-off-negative eigenvalues clamped (ours).
 # "ndt_omp": koide3/ndt_omp's older PCL copy: the ML covariance times (n-1)/n, i.e.
 # (Σxx^T - n μμ^T)(n-1)/n², and a voxel with λ0 < 0, λ1 < 0 or λ2 <= 0 is dropped.
@@ -178,12 +203,8 @@ class VoxelLevel:
         if not ok.any():
             return
         ids, n, s, q = ids[ok], n[ok], s[ok], q[ok]
-        mu = s / n[:, None]
-        S = np.empty((len(ids), 3, 3))
         omp = self.covariance_model == "ndt_omp"
-        norm = n * n / (n - 1.0) if omp else n - 1.0
-        for c, (a, b) in enumerate(_SXX_PAIRS):
-            S[:, a, b] = S[:, b, a] = (q[:, c] - n * mu[:, a] * mu[:, b]) / norm
+        mu, S = _covariances(n, s, q, n * n / (n - 1.0) if omp else n - 1.0)
         lam, vec = np.linalg.eigh(S)
         lmax = lam[:, 2]
         good = np.isfinite(lmax) & (lmax > 0)
@@ -221,17 +242,9 @@ class VoxelLevel:
         rows, cols = np.nonzero(block >= 0)
         j = block[rows, cols]
         d = (self.ijk[j] - self.ijk[ids][rows]) * r  # block voxel corner relative to this corner
-        nj, sj, qj = self.count[j].astype(float), self.sum[j], self.sxx[j]
-        m = len(ids)
-        N = np.bincount(rows, nj, m)
-        Sw = np.stack([np.bincount(rows, sj[:, a] + nj * d[:, a], m) for a in range(3)], axis=1)
-        Q = np.empty((m, 3, 3))
-        for c, (a, b) in enumerate(_SXX_PAIRS):  # Σ(x - o)(x - o)^T moved to this corner
-            Q[:, a, b] = Q[:, b, a] = np.bincount(
-                rows, qj[:, c] + sj[:, a] * d[:, b] + d[:, a] * sj[:, b] + nj * d[:, a] * d[:, b], m)
-        muN = Sw / N[:, None]
-        SN = (Q - N[:, None, None] * np.einsum("ni,nj->nij", muN, muN)) / (N - 1.0)[:, None, None]
-        lamN, vecN = np.linalg.eigh(SN)
+        nj = self.count[j].astype(float)
+        N, Sw, Q = _summed(rows, len(ids), nj, *_moved_sums(nj, self.sum[j], self.sxx[j], d))
+        lamN, vecN = np.linalg.eigh(_covariances(N, Sw, Q, N - 1.0)[1])
         normal, along = vecN[:, :, 0], vec[:, :, 2]
         good = ((lamN[:, 0] < PLANAR_RATIO * lamN[:, 1])
                 & (lamN[:, 1] >= self.line_ratio * lamN[:, 2])
@@ -287,16 +300,8 @@ class VoxelLevel:
         inv = inv.reshape(-1)
         d = (ijk - cijk * factor) * self.resolution  # fine corner relative to coarse corner
         n = self.count[:nv].astype(float)
-        s = self.sum[:nv]
-        q = self.sxx[:nv]
-        s2 = s + n[:, None] * d
-        q2 = np.stack([q[:, c] + s[:, a] * d[:, b] + d[:, a] * s[:, b] + n * d[:, a] * d[:, b]
-                       for c, (a, b) in enumerate(_SXX_PAIRS)], axis=1)
-        m = len(uniq)
-        cn = np.bincount(inv, n, m).round().astype(np.int64)
-        cs = np.stack([np.bincount(inv, s2[:, a], m) for a in range(3)], axis=1)
-        cq = np.stack([np.bincount(inv, q2[:, c], m) for c in range(6)], axis=1)
-        out._add_sums(uniq, cn, cs, cq)
+        cn, cs, cq = _summed(inv, len(uniq), n, *_moved_sums(n, self.sum[:nv], self.sxx[:nv], d))
+        out._add_sums(uniq, cn.round().astype(np.int64), cs, cq)
         return out
 
     @property
