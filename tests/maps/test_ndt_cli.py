@@ -58,6 +58,7 @@ def test_register_writes_result_and_aligned_cloud(clouds):
     assert res["timings_ms"]["map_build_ms"] == res["map_build_ms"] > 0
     assert res["config"]["target_viewpoint"] == [0.0, 0.0, 0.0]
     assert res["config"]["options"]["line_ratio"] == 0.1
+    assert res["config"]["options"]["line_support"] == 1
     assert aligned.stat().st_size > 0
     # again without --force: refused, nothing overwritten
     before = out.read_text()
@@ -88,6 +89,8 @@ def test_register_bad_inputs(clouds, tmp_path):
     assert p.returncode == 1 and "needs 16 numbers" in p.stderr
     p = _run(d / "source.pcd", d / "target.pcd", "--line-ratio", "1.5")
     assert p.returncode == 2 and p.stderr.strip() == "error: line_ratio must be in [0, 1), got 1.5"
+    p = _run(d / "source.pcd", d / "target.pcd", "--line-support", "5")
+    assert p.returncode == 2 and "'--line-support'" in p.stderr and "0<=x<=3" in p.stderr
     p = _run(d / "source.pcd", d / "target.pcd", "--target-viewpoint", "1 2")
     assert p.returncode == 2 and p.stderr.strip() == (
         "error: --target-viewpoint takes \"x y z\" (m) or \"none\", got '1 2'")
