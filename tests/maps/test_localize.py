@@ -152,6 +152,20 @@ def test_tracking_accuracy_from_automatic_start(world):
     assert msg["valid"] and len(msg["covariance"]) == 36 and msg["stamp_ns"] == f.stamp_ns
 
 
+def test_line_support_refinement_tightens_tracking(world):
+    """refine_line_support: accepted poses aligned again with the line-support model (the
+    roadside map's sparse far parts hold one scan line per voxel). Measured on this drive:
+    0.23 cm / 0.007° with it, 0.85 cm / 0.049° without."""
+    rmse = {}
+    for refine in (True, False):
+        res = localize_scans(world["scans"], world["lmap"], LocalizeOptions(refine_line_support=refine))
+        et, er = zip(*[_err(f.T_map_lidar, G) for f, G in zip(res.frames, world["gt"], strict=True)],
+                     strict=True)
+        rmse[refine] = (math.sqrt(np.mean(np.square(et))), math.sqrt(np.mean(np.square(er))))
+    assert rmse[True][0] <= 0.005 and rmse[True][1] <= 0.02, rmse
+    assert rmse[False][1] > 2 * rmse[True][1], rmse
+
+
 def test_dropout_bridged_and_recovered(world):
     scans = list(world["scans"])
     stamps = [s.stamp_ns for s in scans]

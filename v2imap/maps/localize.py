@@ -151,10 +151,10 @@ class LocalizeOptions:
     planar_rates: bool = True             # roll/pitch rates of the motion estimate taken as 0
     reverify: bool = True                 # NVTL-only failure + local search next to the
                                           # prediction: keep tracking (not a restart)
-    refine_line_support: bool = True      # a tracked pose that passed the gates is refined
-                                          # at the final resolution with the line rule and
-                                          # line support (v2imap register's model); gates
-                                          # and recovery stay on the tuned model
+    refine_line_support: bool = True      # an accepted pose is aligned again (same levels)
+                                          # with the line rule and line support (v2imap
+                                          # register's model); tracking, gates and recovery
+                                          # stay on the tuned model
     # health gates
     min_nvtl: float = 0.2                 # absolute NVTL floor (max is 2.2 at 1 m)
     nvtl_ratio: float = 0.7               # ... and vs the median of the last accepted frames
@@ -714,9 +714,9 @@ class Localizer:
         self._ndt_search_opts = _make_ndt_options(ndt, self.o, search=True)
         # The refinement's model: line voxels of the map (its sparse far parts, one scan line
         # per voxel) take their block's plane instead of being tubes along that scan's lines
-        # (voxel_gaussians docstring). Its scores are not what the gates were tuned on, and its
-        # 1 m level alone has a narrower basin (a 3 m / 20° kidnap was not pulled back), so it
-        # only refines a pose the tuned model already accepted.
+        # (voxel_gaussians docstring). Its scores are not what the gates were tuned on, and
+        # tracking with it from a kidnapped prediction (3 m / 20°) held the wrong pose for 7
+        # frames, so it only refines a pose the tuned model already accepted.
         defaults = ndt.NdtOptions()
         self._ndt_refine_opts = replace(
             self._ndt_opts, line_ratio=defaults.line_ratio,
