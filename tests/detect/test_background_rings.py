@@ -91,8 +91,9 @@ def far_parked_car_scans(roadside_simulation):
 
 def test_far_parked_car_split_by_its_rings_is_found(far_parked_car_scans):
     """Measured (seed 22, 4 scans): with ring links the car gets a box in all 4 scans (3D IoU
-    with truth 0.81-0.82 in three, 0.64 in the one with 8 points), without in none (no box
-    at all); that box is the one vehicle box more in each scan."""
+    with truth 0.81-0.82 in three; in the one with 8 points 0.64 before the ray reach and
+    roof centring of H9, >= 0.7 since), without in none (no box at all); that box is the one
+    vehicle box more in each scan."""
     from v2imap.detect.iou import iou_3d
 
     model, raw = far_parked_car_scans
@@ -111,4 +112,4 @@ def test_far_parked_car_split_by_its_rings_is_found(far_parked_car_scans):
         assert ious[False] < 0.1, ious
         assert ious[True] >= 0.5, ious
         assert counts[True] == counts[False] + 1, counts
-    assert good == {False: 0, True: 3}, good
+    assert good == {False: 0, True: 4}, good

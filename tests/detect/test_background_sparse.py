@@ -119,13 +119,17 @@ def _sparse_found(model, raw, options):
 def test_fragments_within_reach_complete_sparse_parked_cars(sparse_parking_scans):
     """A sparse parked car whose completion grew away from a small fragment of it (a few
     points of its bonnet) takes the fragment in and is refitted. Measured (seed 12, 3 scans,
-    cars with 5-39 points within 50 m, 3D IoU 0.5): 11/14 without, 13/14 with."""
+    cars with 5-39 points within 50 m, 3D IoU 0.5): 11/14 without, 13/14 with, on the fitting
+    before the ray reach and roof centring (H9); with those, 14/14 (merge_reach on or off)."""
     model, raw = sparse_parking_scans
-    with_reach, total = _sparse_found(model, raw, BackgroundOptions())
-    without, _ = _sparse_found(model, raw, BackgroundOptions(merge_reach=False))
+    legacy = dict(centre_roof=False, free_space_reach=0.0)
+    with_reach, total = _sparse_found(model, raw, BackgroundOptions(**legacy))
+    without, _ = _sparse_found(model, raw, BackgroundOptions(merge_reach=False, **legacy))
     assert total >= 10
     assert with_reach >= without + 2, (with_reach, without, total)
     assert with_reach >= 0.9 * total, (with_reach, total)
+    now, _ = _sparse_found(model, raw, BackgroundOptions())
+    assert now >= with_reach, (now, with_reach)
 
 
 def test_a_parked_car_takes_its_row_axis_only_from_parked_neighbours():

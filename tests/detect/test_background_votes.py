@@ -89,10 +89,16 @@ def test_simulated_car_entering_the_view_is_tracked(roadside_simulation):
     # every scan, which it was not before (the track's box lagged behind it)
     model, scans = roadside_simulation(26, 10, range(3, 8))
     gts = [gt for *_, gt in scans]
-    frames = [detect_background(pts, T, model, BackgroundOptions(), stamp_ns=s, frame_id="roadside_lidar")
+    # the tracker's corrections are measured on the boxes they were made for: those of the
+    # fitting before the ray reach and roof centring (H9), which place this car better
+    # themselves (then the old tracker keeps it too, 5 of 5)
+    legacy = BackgroundOptions(centre_roof=False, free_space_reach=0.0)
+    frames = [detect_background(pts, T, model, legacy, stamp_ns=s, frame_id="roadside_lidar")
               for pts, T, s, _ in scans]
+    current = [detect_background(pts, T, model, BackgroundOptions(), stamp_ns=s,
+                                 frame_id="roadside_lidar") for pts, T, s, _ in scans]
 
-    def found(options):
+    def found(options, frames=frames):
         out = track_detections(frames, None, options)
         per_car: dict[int, list[bool]] = {}
         for g, d in zip(gts, out, strict=True):
@@ -116,6 +122,8 @@ def test_simulated_car_entering_the_view_is_tracked(roadside_simulation):
     total_old = sum(map(sum, old.values()))
     n_gt = sum(map(len, new.values()))
     assert total_new >= total_old + 3 and total_new >= 0.93 * n_gt
+    now = found(TrackOptions(), current)
+    assert all(now[7]) and sum(map(sum, now.values())) >= total_new
 
 
 def test_parked_car_jitter_gives_no_velocity():

@@ -102,8 +102,14 @@ class BackgroundOptions:
     min_height: float = 0.5          # smallest object height
     heading_step_deg: float = 1.0    # L-shape search step
     complete_partial: bool = True    # grow partly seen boxes to the class prior
+    centre_roof: bool = True         # ... a parked car or van seen by its top alone (every
+                                     # point within 0.3 m of the highest, no end reaching down)
+                                     # is centred on it along its length
     free_space: bool = True          # choose among completions by the ground the scan saw
     free_space_rays: bool = True     # ... and by the space its rays passed through
+    free_space_reach: float = 0.3    # ... within this distance of a ray only, the map voxel
+                                     # (0: the ray's 0.3 x 0.7 deg direction bin and its
+                                     # neighbours, a metre and more across at 50 m)
     align_sparse: bool = True        # sparse vehicles take the headings of well-seen ones
     refit_sparse_max_deg: float = 0.0   # > 0: ... refitted at that heading when this close (mod 90;
                                      # measured: +1 hidden car, -2.5 roadside AP at 45, so off)
@@ -487,7 +493,8 @@ def classify_size(length: float, width: float, height: float) -> str | None:
 
 def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
                       options: BackgroundOptions, free: _FreeSpace | None = None,
-                      headings: np.ndarray | None = None, axis: float | None = None) -> Box3D | None:
+                      headings: np.ndarray | None = None, axis: float | None = None,
+                      parked: bool = False) -> Box3D | None:
     theta, (min1, max1), (min2, max2) = fit_lshape(pts[:, :2], options.heading_step_deg,
                                                    headings=headings)
     top = float(pts[:, 2].max())
@@ -554,6 +561,17 @@ def _box_from_cluster(pts: np.ndarray, ground_z: float, sensor_xy: np.ndarray,
             pref1 = _grow(a1, b1, prior.length, s1, q1, rel, height)
             pref2 = _grow(a2, b2, prior.width, s2, q2, rel, height)
             opts1 = {pref1, _flip(a1, b1, prior.length, pref1)}
+            if (options.centre_roof and parked and float(rel.min()) > float(rel.max()) - 0.3
+                    and _roof_only(a1, b1, prior.length, q1, rel, height)):
+                # no end of the visible points is a vertical face: they are the cabin's top
+                # (one ring over the windscreen and roof of a far car seen from a mast), and
+                # bonnet and boot lie beyond them on both sides, lower: one end between two
+                # rings, the other in the car's own shadow. Neither end was seen, so free
+                # space cannot place it; the body is centred on its top. (Map points only: a
+                # parked car has this scan alone; a moving one's track carries its extent.)
+                mid = (a1 + b1) / 2
+                pref1 = (mid - prior.length / 2, mid + prior.length / 2)
+                opts1 = {pref1, (a1, a1 + prior.length), (b1 - prior.length, b1)}
             opts2 = {pref2, _flip(a2, b2, prior.width, pref2)}
             for g1 in opts1:
                 for g2 in opts2:
@@ -654,7 +672,7 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
             if inside:
                 union = np.concatenate([acc[0], idx])
                 box = _box_from_cluster(pts[union], float(np.median(ground[union])), sensor_xy,
-                                        options, free)
+                                        options, free, parked=static)
                 # a fragment joins only if the union is still one plausible vehicle; else it
                 # belongs to a neighbour that the first box's completion reached into
                 if box is None or not _plausible_union(acc[1], box):
@@ -665,7 +683,8 @@ def _cluster_boxes(pts: np.ndarray, ground: np.ndarray, sensor_xy: np.ndarray,
                 break
         if merged or len(idx) < options.min_points:
             continue
-        box = _box_from_cluster(cp, float(np.median(ground[idx])), sensor_xy, options, free)
+        box = _box_from_cluster(cp, float(np.median(ground[idx])), sensor_xy, options, free,
+                                parked=static)
         if box is not None:
             accepted.append([idx, box])
     for acc in accepted:   # for the refit of sparse boxes at the scan's road headings
@@ -743,7 +762,8 @@ def _link_ring_pieces(clusters: list[np.ndarray], pts: np.ndarray, ground: np.nd
     for k in np.unique(np.r_[oa, ob]):
         idx = pieces[k]
         if len(idx) >= options.min_points:
-            box = _box_from_cluster(pts[idx], float(np.median(ground[idx])), sensor_xy, options, free)
+            box = _box_from_cluster(pts[idx], float(np.median(ground[idx])), sensor_xy, options, free,
+                                    parked=static)
             is_piece[k] = box is None or (static and _visible_short(box, options))
     ok = is_piece[oa] & is_piece[ob]
     if not ok.any():
@@ -757,7 +777,7 @@ def _link_ring_pieces(clusters: list[np.ndarray], pts: np.ndarray, ground: np.nd
             union = np.concatenate([pieces[k] for k in members])
             if len(union) >= options.min_points:
                 box = _box_from_cluster(pts[union], float(np.median(ground[union])), sensor_xy,
-                                        options, free)
+                                        options, free, parked=static)
                 if box is not None and box.label in _MAX_VISIBLE:
                     length, width = box.extra["visible_lw"]
                     lmax, wmax = _MAX_VISIBLE[box.label]
@@ -814,8 +834,11 @@ class _FreeSpace:
     EL_STEP = np.radians(0.7)
 
     def __init__(self, ground_xy: np.ndarray, cell: float = 0.25, *,
-                 points_xyz: np.ndarray | None = None, sensor_xyz: np.ndarray | None = None):
+                 points_xyz: np.ndarray | None = None, sensor_xyz: np.ndarray | None = None,
+                 reach: float = 0.0):
         self.cell = cell
+        self.reach = float(reach)
+        self.ray_dir = np.zeros((0, 3))
         idx = np.floor(np.asarray(ground_xy, dtype=np.float64).reshape(-1, 2) / cell).astype(np.int64)
         self.keys = np.unique(idx[:, 0] * (1 << 32) + idx[:, 1])
         self.ray_keys = np.zeros(0, dtype=np.int64)
@@ -823,11 +846,15 @@ class _FreeSpace:
         self.sensor = None
         if points_xyz is not None and sensor_xyz is not None and len(points_xyz):
             self.sensor = np.asarray(sensor_xyz, dtype=np.float64)[:3]
-            k, r = self._ray_key(np.asarray(points_xyz, dtype=np.float64))
+            hits = np.asarray(points_xyz, dtype=np.float64)
+            k, r = self._ray_key(hits)
             order = np.lexsort((-r, k))            # per key, the farthest hit first
             k, r = k[order], r[order]
             first = np.r_[True, k[1:] != k[:-1]]
             self.ray_keys, self.ray_range = k[first], r[first]
+            if self.reach > 0:
+                d = hits[order[first]] - self.sensor
+                self.ray_dir = d / np.maximum(self.ray_range, 1e-9)[:, None]
 
     def _ray_key(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         d = pts - self.sensor
@@ -839,17 +866,29 @@ class _FreeSpace:
 
     def seen_through(self, pts: np.ndarray, clearance: float = 0.5) -> np.ndarray:
         """True where a ray of the scan in (about) the direction of a point went farther than
-        the point by ``clearance``: the point is empty space."""
+        the point by ``clearance``: the point is empty space.
+
+        With ``reach`` > 0 the ray must also pass within ``reach`` metres of the point. The
+        direction bins (and their neighbours) span a fixed angle, a metre or more at 50 m:
+        there the ring above a far car's roof, which passes over it, or a ray beside it would
+        count as having seen through its body, though no ray came near."""
         out = np.zeros(len(pts), dtype=bool)
         if self.sensor is None or len(self.ray_keys) == 0 or len(pts) == 0:
             return out
+        pts = np.asarray(pts, dtype=np.float64)
         k, r = self._ray_key(pts)
+        d = pts - self.sensor if self.reach > 0 else None
         for da in (-1, 0, 1):
             for de in (-1, 0, 1):
                 q = k + da * 4096 + de
                 pos = np.minimum(np.searchsorted(self.ray_keys, q), len(self.ray_keys) - 1)
                 hit = self.ray_keys[pos] == q
-                out |= hit & (self.ray_range[pos] > r + clearance)
+                ok = hit & (self.ray_range[pos] > r + clearance)
+                if d is not None and ok.any():
+                    along = np.sum(d * self.ray_dir[pos], axis=1)
+                    perp2 = np.sum(d * d, axis=1) - along * along
+                    ok &= perp2 <= self.reach * self.reach
+                out |= ok
         return out
 
     def fraction(self, centre_xy: np.ndarray, yaw: float, length: float, width: float,
@@ -895,6 +934,18 @@ def _grow(lo: float, hi: float, target: float, sensor: float, proj: np.ndarray |
         if real_lo != real_hi:
             keep_lo = real_lo
     return (lo, lo + target) if keep_lo else (hi - target, hi)
+
+
+def _roof_only(lo: float, hi: float, target: float, proj: np.ndarray, rel: np.ndarray,
+               height: float) -> bool:
+    """True when an interval shorter than ``target`` has no real side at either end (the
+    points near both ends stay above 0.45 x ``height``, as in :func:`_grow`): a view of the
+    object's top only."""
+    if hi - lo >= target or height <= 0:
+        return False
+    near_lo = proj <= lo + 0.3
+    near_hi = proj >= hi - 0.3
+    return bool(rel[near_lo].min() >= 0.45 * height and rel[near_hi].min() >= 0.45 * height)
 
 
 # ----------------------------------------------------------------------------- the detector
@@ -993,7 +1044,7 @@ def _refit_sparse(found: list[tuple[Box3D, bool]], sensor_xy: np.ndarray, option
                 out.append((b, static))
                 continue
         nb = _box_from_cluster(cl[0], cl[1], sensor_xy, options, free, headings=np.array([b.yaw + delta]),
-                               axis=axis)
+                               axis=axis, parked=static)
         if nb is None or nb.label not in _VEHICLES:
             out.append((b, static))
             continue
@@ -1093,7 +1144,8 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
     pm, ground, ground_xy = pm[keep], ground[keep], pm[rel <= options.ground_clearance, :2]
     free = None
     if options.free_space:
-        free = (_FreeSpace(ground_xy, points_xyz=all_pm, sensor_xyz=T_level_sensor[:3, 3])
+        free = (_FreeSpace(ground_xy, points_xyz=all_pm, sensor_xyz=T_level_sensor[:3, 3],
+                           reach=options.free_space_reach)
                 if options.free_space_rays else _FreeSpace(ground_xy))
     bg = model.is_background(pm, options)
     sensor_xy = T_level_sensor[:2, 3]
