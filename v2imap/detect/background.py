@@ -135,6 +135,9 @@ class BackgroundOptions:
     ring_link_factor: float = 2.5    # ... radial gap allowed: this x range x spacing (a body
                                      # panel inclined to the ray spreads the rings along it)
     ring_link_lateral: float = 0.6   # ... and at most this far apart across the ray
+    ring_link_sparse: bool = True    # ... a piece also links to a sparse object (fewer than
+                                     # merge_reach_points points) that is one on its own: a
+                                     # far car's windscreen ring and its bumper ring
     score_points: float = 15.0       # score = n / (n + score_points)
     use_kernels: bool = True         # numba kernels (False: the numpy twins)
     level_map: bool = True           # work in a ground-aligned frame (a map built from a tilted
@@ -723,7 +726,9 @@ def _link_ring_pieces(clusters: list[np.ndarray], pts: np.ndarray, ground: np.nd
     on their own (fewer than ``min_points`` points, no box, or, among map points, a box
     shorter than a parked vehicle's ``static_min_visible``) link when two of their points
     lie on (about) one ray, within :func:`ring_gap` of each other in range and
-    ``ring_link_lateral`` across; a linked group replaces its pieces only if its union is one
+    ``ring_link_lateral`` across (with ``ring_link_sparse``, a piece also links to one
+    object of fewer than ``merge_reach_points`` points); a linked group replaces its pieces
+    only if its union is one
     vehicle (car, van or truck box within the class's visible extents: a truck's side seen
     at a grazing angle is one column of ring hits per ring, metres apart along the ray)."""
     from scipy.sparse import coo_matrix
@@ -765,11 +770,25 @@ def _link_ring_pieces(clusters: list[np.ndarray], pts: np.ndarray, ground: np.nd
             box = _box_from_cluster(pts[idx], float(np.median(ground[idx])), sensor_xy, options, free,
                                     parked=static)
             is_piece[k] = box is None or (static and _visible_short(box, options))
-    ok = is_piece[oa] & is_piece[ob]
+    # Two pieces link; with ``ring_link_sparse`` a piece also links to a sparse object (one
+    # ring across a far parked car's windscreen is a car-shaped box of its own, the ring
+    # across its bumper or the one point on its front face is not; alone, the box grows
+    # from the windscreen into the bonnet's place). A group holds one object at most: where
+    # pieces would join two (parked cars in a row, each seen by its windscreen ring, and a
+    # piece between), that group's pieces link among themselves only.
+    both = is_piece[oa] & is_piece[ob]
+    ok = (is_piece[oa] | is_piece[ob]) if options.ring_link_sparse else both
     if not ok.any():
         return list(clusters)
     graph = coo_matrix((np.ones(int(ok.sum())), (oa[ok], ob[ok])), shape=(n, n))
     _, comp = connected_components(graph, directed=False)
+    if options.ring_link_sparse:
+        objects = np.bincount(comp, weights=(~is_piece).astype(np.float64), minlength=n)
+        crowded = objects[comp] > 1
+        if crowded.any():
+            graph = coo_matrix((np.ones(int(both.sum())), (oa[both], ob[both])), shape=(n, n))
+            _, pieces_only = connected_components(graph, directed=False)
+            comp = np.where(crowded, n + pieces_only, comp)
     out = list(rest)
     for c in np.unique(comp):
         members = np.flatnonzero(comp == c)
