@@ -62,20 +62,40 @@ def test_vehicle_scan_to_roadside_scan(views, viewpoint):
     assert dt <= 0.005 and dr <= 0.02, (dt, dr)
 
 
+def _two_sweeps(sensor: str, frames: int, pair: tuple[int, int]):
+    """(target, source) sweeps of one simulated sensor at two frames of seed 0, each as
+    (voxel-filtered points, T_world_lidar); the vehicle's own body left out of its scans."""
+    from v2imap.sim import HDL32E, VLP16, build_scenario, simulate_scan
+
+    scn = build_scenario(seed=0, frames=frames)
+    scans = []
+    for k, fr in enumerate(pair):
+        st = int(scn.stamps_ns[fr])
+        if sensor == "roadside":
+            T, model, scene = scn.roadside_T_world_lidar(st), HDL32E, scn.scene_at(st)
+        else:
+            T, model = scn.vehicle_T_world_lidar(st), VLP16
+            scene = scn.scene_at(st, exclude_track_ids=(0,))
+        scan = simulate_scan(scene, T, model, np.random.default_rng(k), stamp_ns=st)
+        scans.append((voxel_grid(scan, 0.1).points_xyz, T))
+    return scans
+
+
+def _align_pair(scans, options):
+    """Align the source sweep to a viewpoint map of the target one, started +0.5 m, +0.3 m,
+    +2.9° yaw off the truth; (result, translation error m, rotation error deg)."""
+    (tgt, T_a), (src, T_b) = scans
+    T_true = invert_T(T_a) @ T_b
+    r = ndt_align(src, NdtMap.build(tgt, 1.0, viewpoint=(0, 0, 0)), options=options,
+                  init_T_target_source=T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05) @ T_true)
+    return (r, *_err(T_true, r.T_target_source))
+
+
 @pytest.fixture(scope="module")
 def roadside_pair():
     """Two sweeps of the roadside HDL-32E 0.2 s apart: the pole sways by millimetres and
     ~0.03° between them, the traffic moves."""
-    from v2imap.sim import HDL32E, build_scenario, simulate_scan
-
-    scn = build_scenario(seed=0, frames=4)
-    scans = []
-    for k, fr in enumerate((2, 0)):
-        st = int(scn.stamps_ns[fr])
-        T = scn.roadside_T_world_lidar(st)
-        scan = simulate_scan(scn.scene_at(st), T, HDL32E, np.random.default_rng(k), stamp_ns=st)
-        scans.append((voxel_grid(scan, 0.1).points_xyz, T))
-    return scans
+    return _two_sweeps("roadside", 4, (2, 0))
 
 
 @pytest.mark.parametrize("line_ratio", [None, 0.0])
@@ -87,13 +107,9 @@ def test_roadside_scan_to_roadside_scan(roadside_pair, line_ratio):
     the viewpoint) vs 12 mm / 0.006°."""
     from v2imap.maps.ndt import NdtOptions
 
-    (tgt, T_a), (src, T_b) = roadside_pair
-    T_true = invert_T(T_a) @ T_b
     opts = NdtOptions() if line_ratio is None else NdtOptions(line_ratio=line_ratio, edge_on_deg=0.0)
-    r = ndt_align(src, NdtMap.build(tgt, 1.0, viewpoint=(0, 0, 0)), options=opts,
-                  init_T_target_source=T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05) @ T_true)
+    r, dt, dr = _align_pair(roadside_pair, opts)
     assert r.converged, r.reason
-    dt, dr = _err(T_true, r.T_target_source)
     if line_ratio is None:
         assert dt <= 0.005 and dr <= 0.02, (dt, dr)
     else:  # the documented bias of PCL's model (keeps the rule's reason checkable)
@@ -103,17 +119,7 @@ def test_roadside_scan_to_roadside_scan(roadside_pair, line_ratio):
 @pytest.fixture(scope="module")
 def vehicle_pair():
     """Two static sweeps of the vehicle's VLP-16, 0.3 s (2.8 m) apart, traffic moving."""
-    from v2imap.sim import VLP16, build_scenario, simulate_scan
-
-    scn = build_scenario(seed=0, frames=10)
-    scans = []
-    for k, fr in enumerate((8, 5)):
-        st = int(scn.stamps_ns[fr])
-        T = scn.vehicle_T_world_lidar(st)
-        scan = simulate_scan(scn.scene_at(st, exclude_track_ids=(0,)), T, VLP16,
-                             np.random.default_rng(k), stamp_ns=st)
-        scans.append((voxel_grid(scan, 0.1).points_xyz, T))
-    return scans
+    return _two_sweeps("vehicle", 10, (8, 5))
 
 
 @pytest.mark.parametrize("line_support", [None, 0])
@@ -125,13 +131,9 @@ def test_vehicle_sweep_to_vehicle_sweep(vehicle_pair, line_support):
     the goal; the moving traffic is the rest of the error)."""
     from v2imap.maps.ndt import NdtOptions
 
-    (tgt, T_a), (src, T_b) = vehicle_pair
-    T_true = invert_T(T_a) @ T_b
     opts = NdtOptions() if line_support is None else NdtOptions(line_support=line_support)
-    r = ndt_align(src, NdtMap.build(tgt, 1.0, viewpoint=(0, 0, 0)), options=opts,
-                  init_T_target_source=T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05) @ T_true)
+    r, dt, dr = _align_pair(vehicle_pair, opts)
     assert r.converged, r.reason
-    dt, dr = _err(T_true, r.T_target_source)
     if line_support is None:
         assert dt <= 0.005 and dr <= 0.02, (dt, dr)
     else:  # the documented pitch drift without it (keeps the rule's reason checkable)

@@ -946,25 +946,29 @@ def _grow(lo: float, hi: float, target: float, sensor: float, proj: np.ndarray |
         return lo, hi
     keep_lo = abs(sensor - lo) <= abs(sensor - hi)
     if proj is not None and rel is not None and height > 0:
-        near_lo = proj <= lo + 0.3
-        near_hi = proj >= hi - 0.3
-        real_lo = bool(near_lo.any() and rel[near_lo].min() < 0.45 * height)
-        real_hi = bool(near_hi.any() and rel[near_hi].min() < 0.45 * height)
+        real_lo, real_hi = _real_sides(lo, hi, proj, rel, height)
         if real_lo != real_hi:
             keep_lo = real_lo
     return (lo, lo + target) if keep_lo else (hi - target, hi)
 
 
-def _roof_only(lo: float, hi: float, target: float, proj: np.ndarray, rel: np.ndarray,
-               height: float) -> bool:
-    """True when an interval shorter than ``target`` has no real side at either end (the
-    points near both ends stay above 0.45 x ``height``, as in :func:`_grow`): a view of the
-    object's top only."""
-    if hi - lo >= target or height <= 0:
-        return False
+def _real_sides(lo: float, hi: float, proj: np.ndarray, rel: np.ndarray,
+                height: float) -> tuple[bool, bool]:
+    """Whether each end of the interval is a real side: its points (within 0.3 m of it along
+    ``proj``) reach below 0.45 x ``height`` above the ground (``rel``), a vertical face."""
     near_lo = proj <= lo + 0.3
     near_hi = proj >= hi - 0.3
-    return bool(rel[near_lo].min() >= 0.45 * height and rel[near_hi].min() >= 0.45 * height)
+    return (bool(near_lo.any() and rel[near_lo].min() < 0.45 * height),
+            bool(near_hi.any() and rel[near_hi].min() < 0.45 * height))
+
+
+def _roof_only(lo: float, hi: float, target: float, proj: np.ndarray, rel: np.ndarray,
+               height: float) -> bool:
+    """True when an interval shorter than ``target`` has no real side at either end
+    (:func:`_real_sides`): a view of the object's top only."""
+    if hi - lo >= target or height <= 0:
+        return False
+    return not any(_real_sides(lo, hi, proj, rel, height))
 
 
 # ----------------------------------------------------------------------------- the detector

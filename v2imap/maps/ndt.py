@@ -450,12 +450,16 @@ class NdtMap:
             f"the NDT map has resolutions {', '.join(f'{b:g}' for b in self._built)} m and "
             f"{r:g} m is not an integer multiple of any; build the map at {r:g} m or a divisor of it")
 
+    def level_for(self, resolution: float, options: NdtOptions) -> VoxelLevel:
+        """The level at ``resolution`` with ``options``' regularisation settings."""
+        return self.level(resolution, options.min_points_per_voxel, options.eigenvalue_ratio,
+                          options.line_ratio, options.edge_on_deg, options.line_support)
+
     def prepare(self, options: NdtOptions) -> None:
         """Derive every level ``options`` will use, with its neighbour lists, now, so later
         alignments do not pay for it (after ``add_points`` the lists are rebuilt on use)."""
         for r in options.levels():
-            lvl = self.level(r, options.min_points_per_voxel, options.eigenvalue_ratio,
-                             options.line_ratio, options.edge_on_deg, options.line_support)
+            lvl = self.level_for(r, options)
             lvl.neighbor_lists(options.neighbor_search)
 
 
@@ -688,8 +692,7 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
         raise RegistrationError("the target NDT map is empty; build it from a non-empty cloud")
     levels = opts.levels()
     t_start = time.perf_counter()
-    lvls = [target_map.level(r, opts.min_points_per_voxel, opts.eigenvalue_ratio, opts.line_ratio,
-                             opts.edge_on_deg, opts.line_support) for r in levels]
+    lvls = [target_map.level_for(r, opts) for r in levels]
     t_levels = time.perf_counter()
     if lvls[-1].num_gaussians == 0:
         raise RegistrationError(

@@ -220,16 +220,15 @@ class VoxelLevel:
             cos_n = np.abs(np.einsum("ni,ni->n", vec[:, :, 0], sight))
             edge_on = (lam[:, 0] < PLANAR_RATIO * lam[:, 1]) & (cos_n < np.sin(np.radians(self.edge_on_deg)))
             good &= ~edge_on
-        ids_all, mu_all, lam_all, vec_all = ids, mu, lam, vec
-        lam = np.maximum(lam, self.eigenvalue_ratio * lmax[:, None])
+        clamped = np.maximum(lam[good], self.eigenvalue_ratio * lmax[good, None])
         with np.errstate(divide="ignore", invalid="ignore"):
-            C = np.einsum("nij,nj,nkj->nik", vec, 1.0 / lam, vec)
-        ids, mu, C = ids[good], mu[good], C[good]
-        self.means[ids] = mu + self.origin + self.ijk[ids] * self.resolution
-        self.icov[ids] = np.stack([C[:, a, b] for a, b in _SXX_PAIRS], axis=1)
-        self.valid[ids] = 1
+            C = np.einsum("nij,nj,nkj->nik", vec[good], 1.0 / clamped, vec[good])
+        kept = ids[good]
+        self.means[kept] = mu[good] + self.origin + self.ijk[kept] * self.resolution
+        self.icov[kept] = np.stack([C[:, a, b] for a, b in _SXX_PAIRS], axis=1)
+        self.valid[kept] = 1
         if self.line_support > 0 and line.any():
-            self._line_surfaces(ids_all[line], mu_all[line], lam_all[line], vec_all[line], S[line])
+            self._line_surfaces(ids[line], mu[line], lam[line], vec[line], S[line])
 
     def _line_surfaces(self, ids: np.ndarray, mu: np.ndarray, lam: np.ndarray, vec: np.ndarray,
                        S: np.ndarray) -> None:
