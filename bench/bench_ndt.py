@@ -137,6 +137,30 @@ def reference_stationarity(src, m, T) -> tuple[float, tuple[float, float]]:
                                       math.degrees(float(np.linalg.norm(step[3:]))))
 
 
+def reference_profile(src, m, T_ref, T_opt, steps: int = 10) -> tuple[list[float], float, float]:
+    """The DIRECT7 score of ``m`` (the ndt_omp-compatible map) at poses evenly spaced from
+    ``T_ref`` to ``T_opt`` (translation lerp, rotation slerp), and the two poses' distances from
+    identity in ndt_omp's 6-D step norm (metres and radians added), along which ndt_omp walks
+    from identity in steps of at most ``step_size`` (0.1)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from v2imap.maps.ndt import _Evaluator
+
+    ev = _Evaluator(src, m.level(1.0), "DIRECT7", 0.55)
+    slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([T_ref[:3, :3], T_opt[:3, :3]])))
+    scores = []
+    for a in np.linspace(0.0, 1.0, steps + 1):
+        T = np.eye(4)
+        T[:3, :3] = slerp([a]).as_matrix()[0]
+        T[:3, 3] = (1 - a) * T_ref[:3, 3] + a * T_opt[:3, 3]
+        scores.append(float(ev.derivatives(T)[0]))
+
+    def norm6(T):
+        return float(np.linalg.norm(np.r_[T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_euler("XYZ")]))
+
+    return scores, norm6(T_ref), norm6(T_opt)
+
+
 def _euler_R(a: np.ndarray) -> np.ndarray:
     """PCL/ndt_omp's rotation of pose vector angles: AngleAxis X · Y · Z."""
     from scipy.spatial.transform import Rotation
@@ -305,19 +329,23 @@ def extra_engine(argv: list[str]) -> int:
     return 0
 
 
-def _sim_pairs(seed: int, frames: int):
-    """(kind, frame, source, target, T_target_source) of one seed's VR, RR and VV pairs."""
+def _sim_pairs(seed: int, frames: int, static: bool = False):
+    """(kind, frame, source, target, T_target_source) of one seed's VR, RR and VV pairs;
+    ``static``: the same intersection and sensor paths with every road user taken out."""
     from v2imap.filters import voxel_grid
     from v2imap.sim import HDL32E, VLP16, build_scenario, simulate_scan
 
     scn = build_scenario(seed=seed, frames=frames)
     rng = np.random.default_rng(seed)
+    everyone = tuple(a.track_id for a in scn.actors)
     rs, vs = [], []
     for f in range(frames):
         st = int(scn.stamps_ns[f])
         T_rs, T_v = scn.roadside_T_world_lidar(st), scn.vehicle_T_world_lidar(st)
-        a = simulate_scan(scn.scene_at(st), T_rs, HDL32E, rng, stamp_ns=st)
-        b = simulate_scan(scn.scene_at(st, exclude_track_ids=(0,)), T_v, VLP16, rng, stamp_ns=st)
+        a = simulate_scan(scn.scene_at(st, exclude_track_ids=everyone if static else ()), T_rs,
+                          HDL32E, rng, stamp_ns=st)
+        b = simulate_scan(scn.scene_at(st, exclude_track_ids=everyone if static else (0,)), T_v,
+                          VLP16, rng, stamp_ns=st)
         rs.append((voxel_grid(a, 0.1).points_xyz, T_rs))
         vs.append((voxel_grid(b, 0.1).points_xyz, T_v))
     out = []
@@ -328,46 +356,64 @@ def _sim_pairs(seed: int, frames: int):
     return out
 
 
+def _small_gicp(src: np.ndarray, tgt: np.ndarray, init: np.ndarray) -> np.ndarray:
+    """small_gicp GICP with the anchors' settings (1 m correspondence gate), T_target_source."""
+    import small_gicp
+
+    return small_gicp.align(tgt, src, init_T_target_source=init, registration_type="GICP",
+                            max_correspondence_distance=1.0, num_threads=1).T_target_source
+
+
 def sim_pairs_table(seeds: list[int], frames: int) -> None:
-    """Print the simulated-pairs accuracy table (module docstring): per pair kind and seed,
-    max / median translation and rotation error over the frames and how many meet the goal."""
-    # (name, options, build the target map with its viewpoint, the scan's sensor origin)
-    models = (("default, map with viewpoint", NdtOptions(num_threads=1), True),
+    """Print the simulated-pairs accuracy table (module docstring): per world, pair kind and
+    model, max / median translation and rotation error over the pairs and how many meet the
+    goal (per seed for the default model)."""
+    default = "default, map with viewpoint"
+    # (name, options, build the target map with its viewpoint, the scan's sensor origin);
+    # options None = the small_gicp GICP baseline
+    models = ((default, NdtOptions(num_threads=1), True),
               ("default, no viewpoint (line rule + support only)", NdtOptions(num_threads=1), False),
               ("line voxels dropped (line_support=0), viewpoint",
                NdtOptions(line_support=0, num_threads=1), True),
-              ("PCL model (line_ratio=0)", NdtOptions(line_ratio=0.0, num_threads=1), False))
+              ("PCL model (line_ratio=0)", NdtOptions(line_ratio=0.0, num_threads=1), False),
+              ("small_gicp GICP (baseline, 1 m gate)", None, False))
+    worlds = (("with traffic", False, models), ("static (road users removed)", True,
+                                                 (models[0], models[-1])))
     P = T_from_xyzrpy(0.5, 0.3, 0.0, 0.0, 0.0, 0.05)
-    rows: dict[tuple[str, str, int], list] = {}
-    for seed in seeds:
-        for kind, _f, src, tgt, T_true in _sim_pairs(seed, frames):
-            maps = {False: NdtMap.build(tgt, 1.0), True: NdtMap.build(tgt, 1.0, viewpoint=(0, 0, 0))}
-            for name, opts, vp in models:
-                r = ndt_align(src, maps[vp], init_T_target_source=P @ T_true, options=opts)
-                rows.setdefault((kind, name, seed), []).append((*delta(T_true, r.T_target_source),
-                                                                 r.converged))
-        print(f"simulated pairs: seed {seed} done", file=sys.stderr)
+    rows: dict[tuple[str, str, str, int], list] = {}
+    for world, static, mods in worlds:
+        for seed in seeds:
+            for kind, _f, src, tgt, T_true in _sim_pairs(seed, frames, static):
+                maps = {False: NdtMap.build(tgt, 1.0), True: NdtMap.build(tgt, 1.0, viewpoint=(0, 0, 0))}
+                for name, opts, vp in mods:
+                    if opts is None:
+                        T, conv = _small_gicp(src, tgt, P @ T_true), True
+                    else:
+                        r = ndt_align(src, maps[vp], init_T_target_source=P @ T_true, options=opts)
+                        T, conv = r.T_target_source, r.converged
+                    rows.setdefault((world, kind, name, seed), []).append((*delta(T_true, T), conv))
+            print(f"simulated pairs ({world}): seed {seed} done", file=sys.stderr)
     print()
     print(f"Simulated pairs (seeds {','.join(map(str, seeds))} x {frames} frames; goal 5 mm / "
           f"0.02°): error of the result vs the exact truth")
-    print("| pair | model | seed | max mm | median mm | max ° | median ° | within goal | flagged converged |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for kind in ("VR", "RR", "VV"):
-        for name, _, _ in models:
-            alls = []
-            for seed in seeds:
-                e = rows[(kind, name, seed)]
-                alls += e
-                a = np.array([x[:2] for x in e])
-                ok = int(np.sum((a[:, 0] <= 0.005) & (a[:, 1] <= 0.02)))
-                print(f"| {kind} | {name} | {seed} | {a[:, 0].max() * 1e3:.1f} | "
-                      f"{np.median(a[:, 0]) * 1e3:.1f} | {a[:, 1].max():.3f} | "
-                      f"{np.median(a[:, 1]):.3f} | {ok}/{len(e)} | {sum(x[2] for x in e)}/{len(e)} |")
-            a = np.array([x[:2] for x in alls])
-            ok = int(np.sum((a[:, 0] <= 0.005) & (a[:, 1] <= 0.02)))
-            print(f"| {kind} | {name} | all | {a[:, 0].max() * 1e3:.1f} | {np.median(a[:, 0]) * 1e3:.1f} | "
-                  f"{a[:, 1].max():.3f} | {np.median(a[:, 1]):.3f} | {ok}/{len(alls)} | "
-                  f"{sum(x[2] for x in alls)}/{len(alls)} |")
+    print("| world | pair | model | seed | max mm | median mm | max ° | median ° | within goal | "
+          "flagged converged |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+
+    def line(world, kind, name, seed, e):
+        a = np.array([x[:2] for x in e])
+        ok = int(np.sum((a[:, 0] <= 0.005) & (a[:, 1] <= 0.02)))
+        print(f"| {world} | {kind} | {name} | {seed} | {a[:, 0].max() * 1e3:.1f} | "
+              f"{np.median(a[:, 0]) * 1e3:.1f} | {a[:, 1].max():.3f} | {np.median(a[:, 1]):.3f} | "
+              f"{ok}/{len(e)} | {sum(x[2] for x in e)}/{len(e)} |")
+
+    for world, _, mods in worlds:
+        for kind in ("VR", "RR", "VV"):
+            for name, _, _ in mods:
+                if name == default:
+                    for seed in seeds:
+                        line(world, kind, name, seed, rows[(world, kind, name, seed)])
+                line(world, kind, name, "all", [x for seed in seeds for x in rows[(world, kind, name, seed)]])
 
 
 def main(argv=None) -> int:
@@ -542,6 +588,15 @@ def main(argv=None) -> int:
     print(f"  under the ndt_omp-compatible objective, the REFERENCE pose is not a stationary "
           f"point: |gradient| {g:.0f} (score units), Newton step there "
           f"{step[0] * 100:.2f} cm / {step[1]:.3f}°")
+    prof, n_ref, n_opt = reference_profile(src, m_omp, T_opt, omp_runs[0][1].T_target_source)
+    rising = all(b >= a for a, b in zip(prof[:-1], prof[1:], strict=True))
+    print(f"  that objective's score from the REFERENCE pose to its optimum (ours, "
+          f"{fmt(delta(T_opt, omp_runs[0][1].T_target_source))} away), in 10 steps: "
+          f"{' '.join(f'{v:.0f}' for v in prof)} ({'rising all the way' if rising else 'NOT monotonic'}"
+          f"; +{prof[-1] - prof[0]:.0f}); from identity, in ndt_omp's 6-D step norm, the REFERENCE "
+          f"pose is {n_ref:.3f} away and the optimum {n_opt:.3f}; ndt_omp stopped after 6 "
+          f"iterations (the anchors' table), consistent with 5 steps capped at step_size 0.1 "
+          f"and a sixth under its 1 cm stop test, short of the optimum")
     T_emu, it_emu = emulate_ndt_omp(src, m_omp)
     print(f"  ndt_omp's optimiser emulated on that objective (Newton on Euler angles, More-Thuente, "
           f"stop at step < 1 cm) stops after {it_emu} iterations at {fmt(delta(T_opt, T_emu))} from "
