@@ -30,7 +30,8 @@ rule and line support only), with line voxels dropped instead of given their blo
 (``line_support=0``), and PCL's model (``line_ratio=0``): VR = the vehicle's VLP-16 sweep (static, ego excluded) to the roadside
 HDL-32E sweep of the same stamp; RR = roadside sweep f to sweep f+5 (0.5 s later: pole sway,
 moving traffic); VV = vehicle sweep f to sweep f+3 (2.8 m further on). Frames wrap modulo the
-frame count.
+frame count. Every pair also runs with small_gicp GICP (the baseline) and again in the static
+world (the same intersection, poses and noise draws, every road user taken out).
 """
 
 from __future__ import annotations
