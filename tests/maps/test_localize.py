@@ -249,4 +249,8 @@ def test_global_start_refuses_a_weak_or_locally_ambiguous_winner(world):
     best, why, hyps = Localizer(world["lmap"], LocalizeOptions(min_rank_score=5.0)).find_pose(scan)
     assert best is None and why.startswith("weak") and hyps
     best, why, _ = Localizer(world["lmap"]).find_pose(scan)
-    assert best is not None and _err(best.T_map_lidar, world["gt"][20])[0] < 0.2
+    # one sweep, not deskewed (find_pose has no velocity): a rigid fit of the smeared sweep
+    # lands between its start (the truth) and its middle, so the right place is within half
+    # the sweep's travel (0.47 m here; the wrong places are 17 m and more away)
+    travel = float(np.linalg.norm(world["gt"][21][:3, 3] - world["gt"][20][:3, 3]))
+    assert best is not None and _err(best.T_map_lidar, world["gt"][20])[0] < 0.5 * travel + 0.05

@@ -166,6 +166,12 @@ class LocalizeOptions:
     jump_growth_deg_per_s: float = 10.0
     max_speed_mps: float = 40.0
     max_yaw_rate_dps: float = 120.0
+    # a global start's first motion (the two deskewed first poses) must be one a car can make
+    # (with forward_motion_start): at most this sideways speed and this lateral acceleration
+    # (speed x yaw rate); a wrong start and its next frame can agree with each other on a
+    # slide or a skid, and the start is then rejected and searched again
+    max_start_side_mps: float = 2.0
+    max_start_lateral_accel: float = 8.0  # m/s², ~0.8 g
     max_std_m: float = 0.5                # largest translational standard deviation
     # prediction / bridging
     velocity_window_s: float = 0.5        # constant-velocity estimate over this window
@@ -349,7 +355,7 @@ class LocalizationMap:
         t0 = time.perf_counter()
         ndt = _ndt()
         # One built resolution serves the coarser ones (derived exactly by the engine).
-        self.ndt_map = ndt.NdtMap.build(pts, float(options.resolution))
+        self.ndt_map = ndt.NdtMap.build(pts, float(options.resolution), overlapping_grids=1)
         self.ndt_map.prepare(_make_ndt_options(ndt, options, search=True))
         t1 = time.perf_counter()
         self._build_level_and_grids(pts, options)
@@ -1025,6 +1031,15 @@ class Localizer:
                             break
                     self.history = [(f0.stamp_ns, f0.T_map_lidar), (fr.stamp_ns, fr.T_map_lidar)]
                     self._init_pending = None
+                    implausible = self._implausible_start_motion()
+                    if implausible:
+                        self._reject_start(implausible)
+                        fr = self._initialize(idx, stamp, prep)   # search again on this frame
+                        if fr.state == "init":
+                            self._init_pending = (scan, fr)
+                        fr.time_ms = (time.perf_counter() - t0) * 1e3
+                        fr.n_points = len(prep.points_xyz)
+                        return fr
                 else:
                     self._redo_with_deskew(scan, fr)
                     self.history = [(fr.stamp_ns, fr.T_map_lidar)]
@@ -1033,6 +1048,19 @@ class Localizer:
         if prep is not None:
             fr.n_points = len(prep.points_xyz)
         return fr
+
+    def _implausible_start_motion(self) -> str:
+        """Why the first velocity of a global start is not a car's (empty if it is one)."""
+        if not (self.o.forward_motion_start and self.probation > 0 and self.velocity is not None):
+            return ""
+        v = self.velocity
+        side, a_lat = abs(float(v[1])), abs(float(v[0] * v[5]))
+        if side > self.o.max_start_side_mps:
+            return f"first motion slides sideways at {side:.1f} m/s > {self.o.max_start_side_mps}"
+        if a_lat > self.o.max_start_lateral_accel:
+            return (f"first motion turns at {a_lat:.1f} m/s² lateral acceleration > "
+                    f"{self.o.max_start_lateral_accel}")
+        return ""
 
     def _redo_with_deskew(self, scan: Scan, fr: FrameResult) -> None:
         prep = prepare_scan(scan.points_xyz, self.o, self.rng,
