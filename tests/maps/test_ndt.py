@@ -11,6 +11,7 @@ from v2imap.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg, transfo
 from v2imap.maps import _kernels as K
 from v2imap.maps import _reference as REF
 from v2imap.maps.ndt import (
+    GRID_OFFSETS,
     MAPPING_ENGINE_VALUES,
     NEIGHBOR_SEARCHES,
     NdtMap,
@@ -362,6 +363,58 @@ def test_incremental_map_equals_full_build():
         score_pose(pts[::5], full, np.eye(4), resolution=2.0), rel=1e-9)
 
 
+def test_overlapping_grids_are_the_same_map_offset_by_half_a_voxel():
+    rng = np.random.default_rng(5)
+    pts = scene(rng, 6000)
+    m = NdtMap.build(pts[:3000], [0.5, 1.0], overlapping_grids=4)
+    m.add_points(pts[3000:])
+    assert len(m.shifted) == 3
+    for off, s in zip(GRID_OFFSETS[4][1:], m.shifted, strict=True):
+        np.testing.assert_allclose(s.grid_origin - m.grid_origin, np.asarray(off) * 0.5)
+        direct = NdtMap.build(pts, [0.5, 1.0], grid_origin=s.grid_origin, overlapping_grids=1)
+        for res in (0.5, 1.0, 2.0):
+            assert s.level(res).num_gaussians == direct.level(res).num_gaussians > 0
+            assert score_pose(pts[::7], s, np.eye(4), resolution=res) == pytest.approx(
+                score_pose(pts[::7], direct, np.eye(4), resolution=res), rel=1e-9)
+    with pytest.raises(UsageError, match="overlapping_grids"):
+        NdtMap.build(pts, 1.0, overlapping_grids=3)
+    with pytest.raises(UsageError, match="overlapping_grids"):
+        NdtOptions(overlapping_grids=3).validate()
+
+
+def test_final_level_optimises_the_mean_over_the_grids(pair):
+    """With two grids the result is a stationary point of the mean score of both (not of
+    either alone), and one grid on a two-grid map is exactly the one-grid map's result."""
+    from v2imap.maps.ndt import _Evaluator, _newton_direction
+
+    _, world_src = pair
+    rng = np.random.default_rng(7)
+    tgt = scene(rng, 30000, noise=0.005)
+    T_true = T_from_xyzrpy(0.4, -0.3, 0.05, 0.01, -0.01, 0.08)
+    src = transform_points(invert_T(T_true), world_src)
+    m2 = NdtMap.build(tgt, 1.0, overlapping_grids=2)
+    opts = NdtOptions(transformation_epsilon=1e-5, rotation_epsilon=1e-6, max_iterations=60)
+    r = ndt_align(src, m2, options=opts)
+    assert r.converged and r.overlapping_grids == 2, r.reason
+    evs = [_Evaluator(src, g.level_for(1.0, opts), "DIRECT7", opts.outlier_ratio)
+           for g in (m2, m2.shifted[0])]
+    d = [e.derivatives(r.T_target_source) for e in evs]
+
+    def step(g, H):
+        st, _ = _newton_direction(g, H)
+        return np.linalg.norm(st[:3])
+
+    # measured: each grid alone still asks for 0.27-0.29 mm (their gradients are opposite)
+    assert step((d[0][1] + d[1][1]) / 2, (d[0][2] + d[1][2]) / 2) < 2e-5
+    assert min(step(d[0][1], d[0][2]), step(d[1][1], d[1][2])) > 1e-4
+    dt, dr = err(r.T_target_source, T_true)
+    assert dt <= 0.005 and dr <= 0.02
+    one = ndt_align(src, m2, options=NdtOptions(overlapping_grids=1))
+    ref = ndt_align(src, NdtMap.build(tgt, 1.0, overlapping_grids=1))
+    assert one.overlapping_grids == ref.overlapping_grids == 1
+    assert np.array_equal(one.T_target_source, ref.T_target_source)
+
+
 def test_corridor_is_flagged_degenerate_along_its_axis():
     rng = np.random.default_rng(11)
     m = NdtMap.build(corridor(rng), 1.0)
@@ -513,7 +566,7 @@ def test_hdl32_pair_optimum_and_basin(shared_data):
     # more accurate model (test_ndt_sim.py)
     assert dt < 0.014 and dr < 0.05
     T_sg = np.loadtxt(shared_data / "small_gicp_pair" / "T_target_source.txt")
-    assert np.linalg.norm(r.T_target_source[:3, 3] - T_sg[:3, 3]) < 0.009
+    assert np.linalg.norm(r.T_target_source[:3, 3] - T_sg[:3, 3]) < 0.011
     o = NdtOptions()  # our pose scores higher than REFERENCE's under our objective
     assert (score_pose(src, m, r.T_target_source, line_ratio=o.line_ratio,
                        line_support=o.line_support)[0]

@@ -131,7 +131,10 @@ def test_vehicle_sweep_to_vehicle_sweep(vehicle_pair, line_support):
     the goal; the moving traffic is the rest of the error)."""
     from v2imap.maps.ndt import NdtOptions
 
-    opts = NdtOptions() if line_support is None else NdtOptions(line_support=line_support)
+    # the ablation on one grid, as measured when the rule was made (two overlapping grids
+    # narrow the drift without line support to 0.06°: still three times the goal)
+    opts = (NdtOptions() if line_support is None
+            else NdtOptions(line_support=line_support, overlapping_grids=1))
     r, dt, dr = _align_pair(vehicle_pair, opts)
     assert r.converged, r.reason
     if line_support is None:

@@ -76,6 +76,10 @@ def _read_matrix(path: str):
               help="Planar target voxels whose plane contains the line of sight from "
                    "--target-viewpoint within this angle (one beam's scan cone, not a "
                    "surface) get no Gaussian; 0 = off.")
+@click.option("--overlapping-grids", type=click.Choice(["1", "2", "4", "8"]), default="2",
+              show_default=True,
+              help="Voxel grids, offset by half a voxel, whose mean score the final level "
+                   "optimises (1 = one grid, as PCL).")
 @click.option("--target-viewpoint", default="0 0 0", show_default=True,
               help='Where TARGET was scanned from, "x y z" in its frame (a scan in its own '
                    'sensor frame: 0 0 0); "none" for a map of many scans.')
@@ -86,7 +90,8 @@ def _read_matrix(path: str):
 def command(source: str, target: str, init_text: str | None, init_matrix: str | None,
             voxel: float, resolution: float, coarse: str, neighbors: str, max_iterations: int,
             threads: int | None, min_nvtl_ratio: float, min_fit_ratio: float,
-            line_ratio: float, line_support: int, edge_on_deg: float, target_viewpoint: str, output: str | None, aligned: str | None, force: bool) -> None:
+            line_ratio: float, line_support: int, edge_on_deg: float, overlapping_grids: str,
+            target_viewpoint: str, output: str | None, aligned: str | None, force: bool) -> None:
     """Align SOURCE to TARGET with NDT and print T_target_source (maps SOURCE points into the
     TARGET frame), convergence, health figures and timings.
 
@@ -120,7 +125,8 @@ def command(source: str, target: str, init_text: str | None, init_matrix: str | 
                          neighbor_search=neighbors.upper(), max_iterations=max_iterations,
                          num_threads=threads, min_nvtl_ratio=min_nvtl_ratio,
                          min_fit_ratio=min_fit_ratio, line_ratio=line_ratio,
-                         line_support=line_support, edge_on_deg=edge_on_deg)
+                         line_support=line_support, edge_on_deg=edge_on_deg,
+                         overlapping_grids=int(overlapping_grids))
     viewpoint = None
     if target_viewpoint.strip().lower() != "none":
         viewpoint = tuple(parse_numbers(

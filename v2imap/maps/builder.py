@@ -603,7 +603,7 @@ class MapBuilder:
         if self._can_deskew(scan, seg):
             self.ndt_map = NdtMap.build(voxel_centroids(self._to_local(scan.points_xyz, T),
                                                         self.options.voxel)[0],
-                                        [self.options.resolution])
+                                        [self.options.resolution], overlapping_grids=1)
             self.ndt_map.prepare(self._ndt_options)
             self._keep(scan, T, row, keyframe=True, pending=True, is_reference=True)
         else:
@@ -902,7 +902,7 @@ class MapBuilder:
                             _deskew_twist(twist, self.options.deskew_planar))
         self.ndt_map = NdtMap.build(voxel_centroids(self._to_local(pts, pending["T"]),
                                                     self.options.voxel)[0],
-                                    [self.options.resolution])
+                                    [self.options.resolution], overlapping_grids=1)
         self.ndt_map.prepare(self._ndt_options)
 
     def _flush_pending(self, twist: np.ndarray | None) -> None:
@@ -948,7 +948,7 @@ class MapBuilder:
         if keyframe:
             kf_pts, _ = voxel_centroids(local, opts.voxel)
             if self.ndt_map is None:
-                self.ndt_map = NdtMap.build(kf_pts, [opts.resolution])
+                self.ndt_map = NdtMap.build(kf_pts, [opts.resolution], overlapping_grids=1)
                 self.ndt_map.prepare(self._ndt_options)
             else:
                 self.ndt_map.add_points(kf_pts)
@@ -1027,7 +1027,7 @@ class MapBuilder:
                 # the first frame's pose defines the map: it stays, the others move onto it
                 for k in range(1, n):
                     others = np.vstack([c for j, c in enumerate(cells) if j != k])
-                    self.ndt_map = NdtMap.build(others, [opts.resolution])
+                    self.ndt_map = NdtMap.build(others, [opts.resolution], overlapping_grids=1)
                     self.ndt_map.prepare(self._ndt_options)
                     try:
                         res = self._align(pts_s[k], poses[k], seg, coarse=False)
@@ -1059,7 +1059,7 @@ class MapBuilder:
                 self.occupancy.carve(pts_s[k], poses[k], b["frame"], dyn)
             if b["keyframe"] or k == 0:
                 kf.append(voxel_centroids(local, opts.voxel)[0])
-        self.ndt_map = NdtMap.build(np.vstack(kf), [opts.resolution])
+        self.ndt_map = NdtMap.build(np.vstack(kf), [opts.resolution], overlapping_grids=1)
         self.ndt_map.prepare(self._ndt_options)
         for b, T in zip(boot, poses, strict=True):
             self.poses[b["pose_index"]] = T.copy()
@@ -1233,7 +1233,7 @@ class MapBuilder:
                                 "keyframe": bool(bt["keyframe"]), "frame": int(bt["frame"])})
         res = meta.get("ndt_resolutions") or []
         if res:
-            m = NdtMap(res)
+            m = NdtMap(res, overlapping_grids=1)
             for k, r in enumerate(m.resolutions):
                 lvl = m.level(r)
                 # VoxelLevel keeps running sums; adding the saved sums restores it exactly

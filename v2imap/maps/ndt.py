@@ -141,6 +141,17 @@ NEIGHBOR_SEARCHES = ("DIRECT1", "DIRECT7", "DIRECT26", "RADIUS")
 # put whole planes on round coordinates (a road at z = 0), and a plane lying on a voxel face
 # turns the DIRECT7 score into a ridge that Newton cannot cross (NdtMap docstring).
 DEFAULT_GRID_ORIGIN = (0.3183, 0.2718, 0.1414)
+# Overlapping grids (Biber & Strasser's NDT used four 2-D grids offset by half a cell): the
+# final level scores each point against k grids of the same points, offset by these fractions
+# of the finest built resolution, and optimises the mean. A DIRECT7 score jumps where a point
+# crosses a voxel face; each grid puts its faces elsewhere, so the mean is smoother and its
+# optimum depends less on where one grid's faces happen to lie (NdtOptions.overlapping_grids).
+GRID_OFFSETS: dict[int, tuple[tuple[float, float, float], ...]] = {
+    1: ((0.0, 0.0, 0.0),),
+    2: ((0.0, 0.0, 0.0), (0.5, 0.5, 0.5)),
+    4: ((0.0, 0.0, 0.0), (0.5, 0.5, 0.0), (0.5, 0.0, 0.5), (0.0, 0.5, 0.5)),
+    8: tuple((a, b, c) for a in (0.0, 0.5) for b in (0.0, 0.5) for c in (0.0, 0.5)),
+}
 MIN_SOURCE_POINTS = 10
 # Engine values the localizer was tuned on (its gates and health thresholds are relative to
 # scores under these; the map builder takes all but the line rule and line support). They
@@ -150,7 +161,7 @@ MIN_SOURCE_POINTS = 10
 # line support throughout it tracked as closely but recovered from a 3 m / 20° kidnap in 7
 # frames instead of 0 on seed 3 (the wrong pose held).
 MAPPING_ENGINE_VALUES: dict = {"min_points_per_voxel": 6, "line_ratio": 0.0, "edge_on_deg": 0.0,
-                               "line_support": 0}
+                               "line_support": 0, "overlapping_grids": 1}
 
 
 @dataclass(frozen=True)
@@ -186,6 +197,11 @@ class NdtOptions:
     # gets a surface Gaussian (that plane's normal) instead of none (voxel_gaussians
     # docstring); 0 = line voxels get none; None = the map's (0)
     line_support: int | None = 1
+    # grids scored at the final level (GRID_OFFSETS: 1, 2, 4 or 8), at most the map's
+    # (NdtMap.build(..., overlapping_grids=)); the simulated scan pairs: 1 -> 2 grids took
+    # vehicle-to-vehicle from 64 to 75 of 100 pairs within 5 mm / 0.02°, vehicle-to-roadside
+    # from 94 to 96 (README, v2imap register)
+    overlapping_grids: int = 2
     coarse_max_points: int = 4000            # source points used at coarse levels (stride subsample)
     coarse_points_scale: float = 2.0         # level r uses coarse_max_points * min(1, scale / r)
     min_overlap: float = 0.1                 # fraction of source points near a map voxel
@@ -206,7 +222,7 @@ class NdtOptions:
         optimum of that objective rather than stopping at ndt_omp's 1 cm step test)."""
         kw = dict(resolution=1.0, coarse_to_fine=(), neighbor_search="DIRECT7", outlier_ratio=0.55,
                   min_points_per_voxel=6, eigenvalue_ratio=0.01, line_ratio=0.0,
-                  edge_on_deg=0.0, line_support=0)
+                  edge_on_deg=0.0, line_support=0, overlapping_grids=1)
         kw.update(overrides)
         return cls(**kw)
 
@@ -232,6 +248,9 @@ class NdtOptions:
             raise UsageError(f"coarse_to_fine resolutions must be positive, got {self.coarse_to_fine}")
         if self.num_threads is not None and self.num_threads < 1:
             raise UsageError(f"num_threads must be at least 1, got {self.num_threads}")
+        if self.overlapping_grids not in GRID_OFFSETS:
+            raise UsageError(f"overlapping_grids must be one of {', '.join(map(str, GRID_OFFSETS))}, "
+                             f"got {self.overlapping_grids}")
         if self.line_ratio is not None and not 0.0 <= self.line_ratio < 1.0:
             raise UsageError(f"line_ratio must be in [0, 1), got {self.line_ratio}")
         if self.edge_on_deg is not None and not 0.0 <= self.edge_on_deg < 90.0:
@@ -267,6 +286,7 @@ class RegistrationResult:
     rotation_degeneracy: float = 0.0  # the same for rotations (lever-arm dependent, not flagged)
     iterations_per_level: dict[str, int] = field(default_factory=dict)
     resolution: float = 0.0
+    overlapping_grids: int = 1        # grids scored at the final level (NdtOptions)
     neighbor_search: str = ""
     num_source_points: int = 0
 
@@ -320,7 +340,7 @@ class NdtMap:
                  eigenvalue_ratio: float = 0.01,
                  grid_origin: Sequence[float] = DEFAULT_GRID_ORIGIN,
                  covariance_model: str = "pcl", line_ratio: float = 0.0,
-                 viewpoint: Sequence[float] | None = None) -> None:
+                 viewpoint: Sequence[float] | None = None, overlapping_grids: int = 2) -> None:
         res = [float(resolutions)] if np.isscalar(resolutions) else [float(r) for r in resolutions]
         if not res or any(not (r > 0 and math.isfinite(r)) for r in res):
             raise UsageError(f"NDT map resolutions must be positive numbers of metres, got {resolutions}")
@@ -334,6 +354,9 @@ class NdtMap:
                              f"got {covariance_model!r}")
         if not 0.0 <= line_ratio < 1.0:
             raise UsageError(f"line_ratio must be in [0, 1), got {line_ratio}")
+        if overlapping_grids not in GRID_OFFSETS:
+            raise UsageError(f"overlapping_grids must be one of {', '.join(map(str, GRID_OFFSETS))}, "
+                             f"got {overlapping_grids}")
         self.covariance_model = covariance_model
         self.min_points_per_voxel = int(min_points_per_voxel)
         self.eigenvalue_ratio = float(eigenvalue_ratio)
@@ -356,6 +379,16 @@ class NdtMap:
                                      line_ratio=self.line_ratio, viewpoint=self.viewpoint,
                                      edge_on_deg=self.edge_on_deg, line_support=self.line_support)
             for r in self._built}
+        # the same map on the other overlapping grids (GRID_OFFSETS), offset by fractions of
+        # the finest built resolution; they take every point this map takes
+        self.overlapping_grids = int(overlapping_grids)
+        self.shifted: list[NdtMap] = [
+            NdtMap(self._built, min_points_per_voxel=min_points_per_voxel,
+                   eigenvalue_ratio=eigenvalue_ratio,
+                   grid_origin=self.grid_origin + np.asarray(off) * self._built[0],
+                   covariance_model=covariance_model, line_ratio=line_ratio, viewpoint=viewpoint,
+                   overlapping_grids=1)
+            for off in GRID_OFFSETS[self.overlapping_grids][1:]]
 
     def _key(self, r: float) -> tuple[float, int, float, float, float, int]:
         """The cache key of a built level (the map's own regularisation)."""
@@ -367,7 +400,7 @@ class NdtMap:
               min_points_per_voxel: int = 6, eigenvalue_ratio: float = 0.01,
               grid_origin: Sequence[float] = DEFAULT_GRID_ORIGIN,
               covariance_model: str = "pcl", line_ratio: float = 0.0,
-              viewpoint: Sequence[float] | None = None) -> NdtMap:
+              viewpoint: Sequence[float] | None = None, overlapping_grids: int = 2) -> NdtMap:
         """Voxel Gaussians of ``points_xyz`` (N,3, target frame) at ``resolutions`` (m).
 
         ``grid_origin`` (m) is where voxel (0, 0, 0) starts; ``(0, 0, 0)`` is PCL's grid.
@@ -377,10 +410,13 @@ class NdtMap:
         ``NdtOptions.line_ratio`` (0.1) over it, deriving those Gaussians from the same sums.
         ``viewpoint``: for a target that is *one scan*, its sensor origin in the target frame
         (``(0, 0, 0)`` for a scan in its own sensor frame); enables
-        ``NdtOptions.edge_on_deg``. Leave it None for maps of many scans."""
+        ``NdtOptions.edge_on_deg``. Leave it None for maps of many scans.
+        ``overlapping_grids``: 1, 2, 4 or 8 grids (``GRID_OFFSETS``), for
+        ``NdtOptions.overlapping_grids``; each costs one more build of the finest levels."""
         m = cls(resolutions, min_points_per_voxel=min_points_per_voxel,
                 eigenvalue_ratio=eigenvalue_ratio, grid_origin=grid_origin,
-                covariance_model=covariance_model, line_ratio=line_ratio, viewpoint=viewpoint)
+                covariance_model=covariance_model, line_ratio=line_ratio, viewpoint=viewpoint,
+                overlapping_grids=overlapping_grids)
         m.add_points(points_xyz)
         return m
 
@@ -391,7 +427,7 @@ class NdtMap:
         anchored at 0, 6 points per voxel, eigenvalue ratio 0.01, ndt_omp's covariance; align
         with :meth:`NdtOptions.ndt_omp_compatible`."""
         return cls.build(points_xyz, resolutions, grid_origin=(0.0, 0.0, 0.0),
-                         covariance_model="ndt_omp")
+                         covariance_model="ndt_omp", overlapping_grids=1)
 
     def add_points(self, points_xyz: np.ndarray) -> None:
         """Add points (target frame) to every level; only the touched voxels are recomputed."""
@@ -400,6 +436,8 @@ class NdtMap:
             return
         for level in self._levels.values():
             level.add_points(pts)
+        for m in self.shifted:
+            m.add_points(pts)
 
     @property
     def num_points(self) -> int:
@@ -461,6 +499,9 @@ class NdtMap:
         for r in options.levels():
             lvl = self.level_for(r, options)
             lvl.neighbor_lists(options.neighbor_search)
+        r = options.levels()[-1]
+        for m in self.shifted[: options.overlapping_grids - 1]:
+            m.level_for(r, options).neighbor_lists(options.neighbor_search)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -504,6 +545,31 @@ class _Evaluator:
         t = np.ascontiguousarray(T[:3, 3])
         return self.K.score_metrics(self.src, R, t, self.res, self.radius, *self.args,
                                     self.d1, self.d2)
+
+    def score(self, T: np.ndarray) -> float:
+        return float(self.metrics(T)[0])
+
+
+class _MeanEvaluator:
+    """The mean score of one source cloud over several evaluators (overlapping grids of one
+    level); counts and metrics are the first (the map's own grid) one's."""
+
+    def __init__(self, evaluators: list[_Evaluator]):
+        self.evaluators = evaluators
+        self.res = evaluators[0].res
+        self.d1 = evaluators[0].d1
+
+    def derivatives(self, T: np.ndarray):
+        out = [e.derivatives(T) for e in self.evaluators]
+        k = float(len(out))
+        return (sum(o[0] for o in out) / k, sum(o[1] for o in out) / k,
+                sum(o[2] for o in out) / k, out[0][3])
+
+    def metrics(self, T: np.ndarray):
+        return self.evaluators[0].metrics(T)
+
+    def score(self, T: np.ndarray) -> float:
+        return sum(e.score(T) for e in self.evaluators) / len(self.evaluators)
 
 
 def _newton_direction(g: np.ndarray, H: np.ndarray):
@@ -592,7 +658,7 @@ def _optimise_level(ev: _Evaluator, T: np.ndarray, opts: NdtOptions, eps_t: floa
             a_new = -slope * alpha * alpha / denom if denom > 0 else 0.5 * alpha
             alpha = min(max(a_new, 0.1 * alpha), 0.5 * alpha)
             T_try = _apply(T, alpha * step)
-            f_try = -ev.metrics(T_try)[0]
+            f_try = -ev.score(T_try)
             if f_try <= f0 + 1e-4 * alpha * slope:
                 accepted = True
                 break
@@ -693,6 +759,8 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
     levels = opts.levels()
     t_start = time.perf_counter()
     lvls = [target_map.level_for(r, opts) for r in levels]
+    # the final level's other overlapping grids (GRID_OFFSETS), as many as the map has
+    shifted = [m.level_for(levels[-1], opts) for m in target_map.shifted[: opts.overlapping_grids - 1]]
     t_levels = time.perf_counter()
     if lvls[-1].num_gaussians == 0:
         raise RegistrationError(
@@ -716,6 +784,9 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
             s = src if final else _subsample(
                 src, int(opts.coarse_max_points * min(1.0, opts.coarse_points_scale / r)))
             ev = _Evaluator(s, lvl, opts.neighbor_search, opts.outlier_ratio)
+            if final and shifted:
+                ev = _MeanEvaluator([ev] + [_Evaluator(s, sl, opts.neighbor_search, opts.outlier_ratio)
+                                            for sl in shifted if sl.num_gaussians])
             f = 1.0 if final else opts.coarse_epsilon_factor * r / opts.resolution
             max_step = opts.max_step if opts.max_step is not None else r
             T, its, conv, why, H_last = _optimise_level(ev, T, opts, opts.transformation_epsilon * f,
@@ -791,6 +862,7 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
         degeneracy=degeneracy,
         rotation_degeneracy=rot_degeneracy,
         iterations_per_level=per_level, resolution=float(levels[-1]),
+        overlapping_grids=1 + sum(sl.num_gaussians > 0 for sl in shifted),
         neighbor_search=opts.neighbor_search, num_source_points=n)
 
 
@@ -861,7 +933,8 @@ def register_clouds(source_xyz: np.ndarray, target_xyz: np.ndarray,
     target_map = NdtMap.build(tgt_f, cfg.options.resolution,
                               min_points_per_voxel=cfg.options.min_points_per_voxel or 6,
                               eigenvalue_ratio=cfg.options.eigenvalue_ratio or 0.01,
-                              viewpoint=cfg.target_viewpoint)
+                              viewpoint=cfg.target_viewpoint,
+                              overlapping_grids=cfg.options.overlapping_grids)
     target_map.prepare(cfg.options)
     t2 = time.perf_counter()
     result = ndt_align(src_f, target_map, init_T_target_source=np.array(cfg.init_T_target_source),
