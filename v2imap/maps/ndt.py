@@ -61,6 +61,15 @@ Outlier-mixture constants d1, d2 from
 around; ndt_omp's DIRECT26 omits the own voxel, which we do not copy) or RADIUS (every voxel
 whose mean lies within one resolution, exact: such a voxel is always in the 3×3×3 block).
 
+Overlapping grids (``NdtOptions.overlapping_grids`` = 2, ``NdtMap.build(...,
+overlapping_grids=2)``; Biber & Strasser's NDT used four 2-D grids offset by half a cell): the
+map keeps its voxel sums on K grids offset by half a voxel of its finest resolution
+(``GRID_OFFSETS``) and the final level optimises the mean of the K scores; the coarse levels
+use the first grid, and TP / NVTL / fitness are the first grid's. A DIRECT7 score jumps
+where a point crosses a voxel face; each grid has its faces elsewhere, so the mean's optimum
+depends less on where one grid's faces fall (simulated pairs, seeds 0-9: vehicle-to-vehicle
+64 -> 75 of 100 within 5 mm / 0.02°, vehicle-to-roadside 94 -> 96).
+
 Pose parameterisation (derivatives, Hessian, covariance): ``δ = (τ, ω)`` perturbs
 ``T = [R, t]`` to ``[Exp(ω) R, t + τ]``: τ is the source origin's displacement in target axes
 (metres), ω a rotation vector about the source origin in target axes (radians).
