@@ -59,6 +59,7 @@ def test_register_writes_result_and_aligned_cloud(clouds):
     assert res["config"]["target_viewpoint"] == [0.0, 0.0, 0.0]
     assert res["config"]["options"]["line_ratio"] == 0.1
     assert res["config"]["options"]["line_support"] == 1
+    assert res["config"]["options"]["overlapping_grids"] == 2 and res["overlapping_grids"] == 2
     assert aligned.stat().st_size > 0
     # again without --force: refused, nothing overwritten
     before = out.read_text()
@@ -91,6 +92,8 @@ def test_register_bad_inputs(clouds, tmp_path):
     assert p.returncode == 2 and p.stderr.strip() == "error: line_ratio must be in [0, 1), got 1.5"
     p = _run(d / "source.pcd", d / "target.pcd", "--line-support", "5")
     assert p.returncode == 2 and "'--line-support'" in p.stderr and "0<=x<=3" in p.stderr
+    p = _run(d / "source.pcd", d / "target.pcd", "--overlapping-grids", "3")
+    assert p.returncode == 2 and "'--overlapping-grids'" in p.stderr
     p = _run(d / "source.pcd", d / "target.pcd", "--target-viewpoint", "1 2")
     assert p.returncode == 2 and p.stderr.strip() == (
         "error: --target-viewpoint takes \"x y z\" (m) or \"none\", got '1 2'")
