@@ -150,11 +150,7 @@ NEIGHBOR_SEARCHES = ("DIRECT1", "DIRECT7", "DIRECT26", "RADIUS")
 # put whole planes on round coordinates (a road at z = 0), and a plane lying on a voxel face
 # turns the DIRECT7 score into a ridge that Newton cannot cross (NdtMap docstring).
 DEFAULT_GRID_ORIGIN = (0.3183, 0.2718, 0.1414)
-# Overlapping grids (Biber & Strasser's NDT used four 2-D grids offset by half a cell): the
-# final level scores each point against k grids of the same points, offset by these fractions
-# of the finest built resolution, and optimises the mean. A DIRECT7 score jumps where a point
-# crosses a voxel face; each grid puts its faces elsewhere, so the mean is smoother and its
-# optimum depends less on where one grid's faces happen to lie (NdtOptions.overlapping_grids).
+# overlapping grids (module docstring): each grid's offset, in units of the finest resolution
 GRID_OFFSETS: dict[int, tuple[tuple[float, float, float], ...]] = {
     1: ((0.0, 0.0, 0.0),),
     2: ((0.0, 0.0, 0.0), (0.5, 0.5, 0.5)),
@@ -162,6 +158,13 @@ GRID_OFFSETS: dict[int, tuple[tuple[float, float, float], ...]] = {
     8: tuple((a, b, c) for a in (0.0, 0.5) for b in (0.0, 0.5) for c in (0.0, 0.5)),
 }
 MIN_SOURCE_POINTS = 10
+
+
+def _check_grids(k: int) -> None:
+    if k not in GRID_OFFSETS:
+        raise UsageError(f"overlapping_grids must be one of {', '.join(map(str, GRID_OFFSETS))}, "
+                         f"got {k}")
+
 # Engine values the localizer was tuned on (its gates and health thresholds are relative to
 # scores under these; the map builder takes all but the line rule and line support). They
 # apply them over NdtOptions' defaults, so a change of a default for pairwise registration
@@ -257,9 +260,7 @@ class NdtOptions:
             raise UsageError(f"coarse_to_fine resolutions must be positive, got {self.coarse_to_fine}")
         if self.num_threads is not None and self.num_threads < 1:
             raise UsageError(f"num_threads must be at least 1, got {self.num_threads}")
-        if self.overlapping_grids not in GRID_OFFSETS:
-            raise UsageError(f"overlapping_grids must be one of {', '.join(map(str, GRID_OFFSETS))}, "
-                             f"got {self.overlapping_grids}")
+        _check_grids(self.overlapping_grids)
         if self.line_ratio is not None and not 0.0 <= self.line_ratio < 1.0:
             raise UsageError(f"line_ratio must be in [0, 1), got {self.line_ratio}")
         if self.edge_on_deg is not None and not 0.0 <= self.edge_on_deg < 90.0:
@@ -363,9 +364,7 @@ class NdtMap:
                              f"got {covariance_model!r}")
         if not 0.0 <= line_ratio < 1.0:
             raise UsageError(f"line_ratio must be in [0, 1), got {line_ratio}")
-        if overlapping_grids not in GRID_OFFSETS:
-            raise UsageError(f"overlapping_grids must be one of {', '.join(map(str, GRID_OFFSETS))}, "
-                             f"got {overlapping_grids}")
+        _check_grids(overlapping_grids)
         self.covariance_model = covariance_model
         self.min_points_per_voxel = int(min_points_per_voxel)
         self.eigenvalue_ratio = float(eigenvalue_ratio)
