@@ -374,6 +374,8 @@ def sim_pairs_table(seeds: list[int], frames: int) -> None:
     # options None = the small_gicp GICP baseline
     models = ((default, NdtOptions(num_threads=1), True),
               ("default, no viewpoint (line rule + support only)", NdtOptions(num_threads=1), False),
+              ("one grid (overlapping_grids=1), viewpoint",
+               NdtOptions(overlapping_grids=1, num_threads=1), True),
               ("line voxels dropped (line_support=0), viewpoint",
                NdtOptions(line_support=0, num_threads=1), True),
               ("PCL model (line_ratio=0)", NdtOptions(line_ratio=0.0, num_threads=1), False),
