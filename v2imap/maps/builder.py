@@ -596,14 +596,11 @@ class MapBuilder:
         """The very first frame: its pose defines the map. A possibly moving sensor's sweep
         cannot be de-skewed before its motion is known, so the frame is held back (registered
         against, not merged) until the next frame gives the velocity."""
-        from .ndt import NdtMap
-
         T = self._predict(seg, scan.stamp_ns)[0]
         row["reason"] = "reference frame"
         if self._can_deskew(scan, seg):
-            self.ndt_map = NdtMap.build(voxel_centroids(self._to_local(scan.points_xyz, T),
-                                                        self.options.voxel)[0],
-                                        [self.options.resolution], overlapping_grids=1)
+            self.ndt_map = self._new_ndt_map(voxel_centroids(self._to_local(scan.points_xyz, T),
+                                                             self.options.voxel)[0])
             self.ndt_map.prepare(self._ndt_options)
             self._keep(scan, T, row, keyframe=True, pending=True, is_reference=True)
         else:
@@ -637,6 +634,14 @@ class MapBuilder:
         if ok.sum() < 0.3 * len(pts):
             return pts
         return pts[ok]
+
+    def _new_ndt_map(self, points_xyz: np.ndarray):
+        """The registration target from these points (map frame, local origin), with the grids
+        its options score (one: MAPPING_ENGINE_VALUES)."""
+        from .ndt import NdtMap
+
+        return NdtMap.build(points_xyz, [self.options.resolution],
+                            overlapping_grids=self._ndt_options.overlapping_grids)
 
     def _align(self, pts: np.ndarray, T_init: np.ndarray, seg: _Segment, *, coarse: bool,
                ground_first: bool = True, planar_from_structure: bool = False):
@@ -895,14 +900,11 @@ class MapBuilder:
 
     def _reseed(self, pending: dict[str, Any], twist: np.ndarray) -> None:
         """Rebuild the NDT target from the de-skewed reference frame (the only frame in it)."""
-        from .ndt import NdtMap
-
         scan = pending["scan"]
         pts = deskew_points(scan.points_xyz, scan.fields["time_offset_ns"],
                             _deskew_twist(twist, self.options.deskew_planar))
-        self.ndt_map = NdtMap.build(voxel_centroids(self._to_local(pts, pending["T"]),
-                                                    self.options.voxel)[0],
-                                    [self.options.resolution], overlapping_grids=1)
+        self.ndt_map = self._new_ndt_map(voxel_centroids(self._to_local(pts, pending["T"]),
+                                                         self.options.voxel)[0])
         self.ndt_map.prepare(self._ndt_options)
 
     def _flush_pending(self, twist: np.ndarray | None) -> None:
@@ -932,8 +934,6 @@ class MapBuilder:
     def _merge(self, scan: Scan, pts_sensor: np.ndarray, T: np.ndarray, frame: int, *,
                keyframe: bool) -> None:
         """Points of a registered frame into the occupancy (and the NDT target if keyframe)."""
-        from .ndt import NdtMap
-
         opts = self.options
         t_i = time.perf_counter()
         local = self._to_local(pts_sensor, T)
@@ -948,7 +948,7 @@ class MapBuilder:
         if keyframe:
             kf_pts, _ = voxel_centroids(local, opts.voxel)
             if self.ndt_map is None:
-                self.ndt_map = NdtMap.build(kf_pts, [opts.resolution], overlapping_grids=1)
+                self.ndt_map = self._new_ndt_map(kf_pts)
                 self.ndt_map.prepare(self._ndt_options)
             else:
                 self.ndt_map.add_points(kf_pts)
@@ -994,8 +994,6 @@ class MapBuilder:
     def _bootstrap_refine(self, seg: _Segment) -> None:
         """Re-de-skew the start-up frames with the velocity now known, re-register each
         against the others and rebuild the map (occupancy and NDT target) from them."""
-        from .ndt import NdtMap
-
         opts = self.options
         boot, self._boot = self._boot, None
         n = len(boot)
@@ -1027,7 +1025,7 @@ class MapBuilder:
                 # the first frame's pose defines the map: it stays, the others move onto it
                 for k in range(1, n):
                     others = np.vstack([c for j, c in enumerate(cells) if j != k])
-                    self.ndt_map = NdtMap.build(others, [opts.resolution], overlapping_grids=1)
+                    self.ndt_map = self._new_ndt_map(others)
                     self.ndt_map.prepare(self._ndt_options)
                     try:
                         res = self._align(pts_s[k], poses[k], seg, coarse=False)
@@ -1059,7 +1057,7 @@ class MapBuilder:
                 self.occupancy.carve(pts_s[k], poses[k], b["frame"], dyn)
             if b["keyframe"] or k == 0:
                 kf.append(voxel_centroids(local, opts.voxel)[0])
-        self.ndt_map = NdtMap.build(np.vstack(kf), [opts.resolution], overlapping_grids=1)
+        self.ndt_map = self._new_ndt_map(np.vstack(kf))
         self.ndt_map.prepare(self._ndt_options)
         for b, T in zip(boot, poses, strict=True):
             self.poses[b["pose_index"]] = T.copy()
@@ -1233,7 +1231,7 @@ class MapBuilder:
                                 "keyframe": bool(bt["keyframe"]), "frame": int(bt["frame"])})
         res = meta.get("ndt_resolutions") or []
         if res:
-            m = NdtMap(res, overlapping_grids=1)
+            m = NdtMap(res, overlapping_grids=1)  # the saved sums are one grid's
             for k, r in enumerate(m.resolutions):
                 lvl = m.level(r)
                 # VoxelLevel keeps running sums; adding the saved sums restores it exactly

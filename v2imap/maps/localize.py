@@ -355,8 +355,10 @@ class LocalizationMap:
         t0 = time.perf_counter()
         ndt = _ndt()
         # One built resolution serves the coarser ones (derived exactly by the engine).
-        self.ndt_map = ndt.NdtMap.build(pts, float(options.resolution), overlapping_grids=1)
-        self.ndt_map.prepare(_make_ndt_options(ndt, options, search=True))
+        search = _make_ndt_options(ndt, options, search=True)
+        self.ndt_map = ndt.NdtMap.build(pts, float(options.resolution),
+                                        overlapping_grids=search.overlapping_grids)
+        self.ndt_map.prepare(search)
         t1 = time.perf_counter()
         self._build_level_and_grids(pts, options)
         t2 = time.perf_counter()
@@ -997,12 +999,7 @@ class Localizer:
             fr = self._track(idx, stamp, prep)
             if fr is None:
                 # The global start failed its probation: search again on this frame.
-                fr = self._initialize(idx, stamp, prep)
-                if fr.state == "init" and offsets is not None and self.o.deskew:
-                    self._init_pending = (scan, fr)
-                fr.time_ms = (time.perf_counter() - t0) * 1e3
-                fr.n_points = len(prep.points_xyz)
-                return fr
+                return self._search_again(idx, stamp, prep, scan, t0)
             can_deskew = self.o.deskew and offsets is not None
             if (can_deskew and velocity is None and self.velocity is not None
                     and fr.state in ("tracking", "recovered")):
@@ -1034,12 +1031,7 @@ class Localizer:
                     implausible = self._implausible_start_motion()
                     if implausible:
                         self._reject_start(implausible)
-                        fr = self._initialize(idx, stamp, prep)   # search again on this frame
-                        if fr.state == "init":
-                            self._init_pending = (scan, fr)
-                        fr.time_ms = (time.perf_counter() - t0) * 1e3
-                        fr.n_points = len(prep.points_xyz)
-                        return fr
+                        return self._search_again(idx, stamp, prep, scan, t0)
                 else:
                     self._redo_with_deskew(scan, fr)
                     self.history = [(fr.stamp_ns, fr.T_map_lidar)]
@@ -1047,6 +1039,16 @@ class Localizer:
         fr.time_ms = (time.perf_counter() - t0) * 1e3
         if prep is not None:
             fr.n_points = len(prep.points_xyz)
+        return fr
+
+    def _search_again(self, idx: int, stamp: int, prep: PreparedScan, scan: Scan,
+                      t0: float) -> FrameResult:
+        """After a rejected start: the global search on this frame."""
+        fr = self._initialize(idx, stamp, prep)
+        if fr.state == "init" and scan.fields.get("time_offset_ns") is not None and self.o.deskew:
+            self._init_pending = (scan, fr)
+        fr.time_ms = (time.perf_counter() - t0) * 1e3
+        fr.n_points = len(prep.points_xyz)
         return fr
 
     def _implausible_start_motion(self) -> str:

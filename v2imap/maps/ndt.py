@@ -768,7 +768,9 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
     t_start = time.perf_counter()
     lvls = [target_map.level_for(r, opts) for r in levels]
     # the final level's other overlapping grids (GRID_OFFSETS), as many as the map has
-    shifted = [m.level_for(levels[-1], opts) for m in target_map.shifted[: opts.overlapping_grids - 1]]
+    shifted = [lvl for lvl in (m.level_for(levels[-1], opts)
+                               for m in target_map.shifted[: opts.overlapping_grids - 1])
+               if lvl.num_gaussians]
     t_levels = time.perf_counter()
     if lvls[-1].num_gaussians == 0:
         raise RegistrationError(
@@ -794,7 +796,7 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
             ev = _Evaluator(s, lvl, opts.neighbor_search, opts.outlier_ratio)
             if final and shifted:
                 ev = _MeanEvaluator([ev] + [_Evaluator(s, sl, opts.neighbor_search, opts.outlier_ratio)
-                                            for sl in shifted if sl.num_gaussians])
+                                            for sl in shifted])
             f = 1.0 if final else opts.coarse_epsilon_factor * r / opts.resolution
             max_step = opts.max_step if opts.max_step is not None else r
             T, its, conv, why, H_last = _optimise_level(ev, T, opts, opts.transformation_epsilon * f,
@@ -870,7 +872,7 @@ def ndt_align(source_xyz: np.ndarray, target_map: NdtMap, *,
         degeneracy=degeneracy,
         rotation_degeneracy=rot_degeneracy,
         iterations_per_level=per_level, resolution=float(levels[-1]),
-        overlapping_grids=1 + sum(sl.num_gaussians > 0 for sl in shifted),
+        overlapping_grids=1 + len(shifted),
         neighbor_search=opts.neighbor_search, num_source_points=n)
 
 
