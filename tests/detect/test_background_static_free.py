@@ -144,3 +144,16 @@ def test_the_maps_view_ends_where_its_sensor_saw_nothing():
     model = BackgroundModel.from_map(pts, BackgroundConfig())
     inside = model.in_view(np.array([[10.0, 10.0], [28.0, 1.0], [35.0, 1.0], [-10.0, -10.0]]))
     assert inside.tolist() == [True, True, False, False]
+
+
+PODIUM = [_box(22.0, 8.0, 6.0, 3.0, 3.6),                  # a ground floor ...
+          _box(22.0, 9.5, 6.0, 2.0, 5.0, 3.6)]             # ... under an upper floor set back
+CROWN = _box(20.0, -5.0, 3.0, 3.0, 1.5, 3.2)               # a tree crown 1.7 m over the car
+
+
+def test_the_foot_of_a_taller_structure_is_not_a_vehicle_but_a_car_under_a_crown_is():
+    found = _static_vehicles([CAR, CROWN, *PODIUM], BackgroundConfig())
+    assert _near(found, (20.0, -5.0))
+    assert not _near(found, (22.0, 8.0))
+    off = BackgroundConfig(static=StaticVehicleConfig(roof_gap=0.0))
+    assert _near(_static_vehicles([CAR, CROWN, *PODIUM], off), (22.0, 8.0))

@@ -118,11 +118,12 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
         free = (FreeSpace(ground_xy, points_xyz=pm, sensor_xyz=T_level_sensor[:3, 3],
                           reach=options.free_space.reach, use_kernels=options.use_kernels)
                 if options.free_space.rays else FreeSpace(ground_xy, use_kernels=options.use_kernels))
+    scan = pm
     pm, ground = pm[keep], ground[keep]
     found = _found_boxes(pm, ground, model, T_level_sensor[:2, 3], options, free)
     if not options.subtraction.enabled and model.has_map:
         found = _drop_seen_through_structure(found, model, free, options)
-    boxes = _scored_boxes(found, options, free)
+    boxes = _scored_boxes(found, options, free, scan)
     boxes = drop_static_duplicates(boxes)
     if options.sparse.align:
         boxes = align_sparse_boxes(boxes)
@@ -170,9 +171,24 @@ def _found_boxes(pm: np.ndarray, ground: np.ndarray, model: BackgroundModel, sen
     return found
 
 
+def _roofed(box: Box3D, points: np.ndarray, gap: float, min_points: int = 3) -> bool:
+    """Whether at least ``min_points`` of ``points`` (level frame) lie over ``box``'s footprint
+    (shrunk by 0.1 m) from 0.15 m (clear of its own top's fit error) to ``gap`` above its top."""
+    top = box.center_xyz[2] + box.size_lwh[2] / 2
+    near = (points[:, 2] > top + 0.15) & (points[:, 2] <= top + gap)
+    if np.count_nonzero(near) < min_points:
+        return False
+    q = points[near, :2] - box.center_xyz[:2]
+    c, s = np.cos(box.yaw), np.sin(box.yaw)
+    u, v = c * q[:, 0] + s * q[:, 1], -s * q[:, 0] + c * q[:, 1]
+    inside = (np.abs(u) <= box.size_lwh[0] / 2 - 0.1) & (np.abs(v) <= box.size_lwh[1] / 2 - 0.1)
+    return int(np.count_nonzero(inside)) >= min_points
+
+
 def _scored_boxes(found: list[tuple[Box3D, bool]], options: BackgroundConfig,
-                  free: FreeSpace | None = None) -> list[Box3D]:
-    """Static boxes that are clearly vehicles, at a lower score, and every moving one."""
+                  free: FreeSpace | None = None, scan: np.ndarray | None = None) -> list[Box3D]:
+    """Static boxes that are clearly vehicles, at a lower score, and every moving one;
+    ``scan``: the whole scan in the level frame, for the open space over a static box."""
     boxes: list[Box3D] = []
     for box, static in found:
         box.extra.pop("_cluster", None)
@@ -181,6 +197,8 @@ def _scored_boxes(found: list[tuple[Box3D, bool]], options: BackgroundConfig,
             continue  # static poles, bushes, kiosks, skips: only a vehicle's body is trusted
         if static and not opaque_body(box, free, options.static.max_free):
             continue  # the scan saw through it: a shelter, a rack, a bush smaller than its box
+        if static and options.static.roof_gap > 0 and scan is not None and _roofed(box, scan, options.static.roof_gap):
+            continue  # something continues right above it: the foot of a taller structure
         scale = options.static.score_scale if static else 1.0
         boxes.append(replace(box, score=box.score * scale, frame_id="map",
                              extra={**box.extra, "static": static}))

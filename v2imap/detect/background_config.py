@@ -179,6 +179,13 @@ class StaticVehicleConfig:
                                      # vehicle's chassis between its wheels (a parked car's
                                      # footprint: 0.24 at the 95th percentile on the tuning
                                      # seeds, furniture 0.34 at the median) (0: off)
+    roof_gap: float = 0.5            # > 0: a vehicle has open space over its roof: a static box
+                                     # with scan points over its footprint within this height
+                                     # above its top is the lower part of something taller (a
+                                     # wall under a podium or canopy, a facade set back above
+                                     # the ground floor). Cars stand with more than this clear
+                                     # above them under trees and in car ports; a structure
+                                     # continues straight on (0: off)
     map_share: float = 0.3           # ... "static structure": this share of map points; a moving
                                      # vehicle's points are not in the map (0.21 at the 95th
                                      # percentile on the tuning seeds: the lowest points of a

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from v2imap.sim.junction import JunctionLayout
-from v2imap.sim.traffic import _PAINT, Actor, Path2D, _size, object_mesh
+from v2imap.sim.paths import Path2D
+from v2imap.sim.traffic import _PAINT, Actor, _size, object_mesh
 
 __all__ = ["TrafficSpec", "junction_traffic", "opposite_arm", "turn_arm"]
 
@@ -74,7 +75,7 @@ def _point(layout: JunctionLayout, i: int, a: float, b: float) -> np.ndarray:
 
 def _route(layout: JunctionLayout, i: int, k: int, j: int | None, k2: int = 0) -> Path2D:
     """From lane ``k`` coming in on arm ``i`` into lane ``k2`` going out on arm ``j`` (None:
-    stop at the centre); a turn is a quadratic Bézier between the two stop points."""
+    stop at the centre); a turn is a cubic Bézier between the two stop points."""
     bi = layout.arms[i].lane_offset(k, True)
     p_far, p_in = _point(layout, i, FAR, bi), _point(layout, i, layout.entry(i), bi)
     if j is None:
@@ -87,8 +88,10 @@ def _route(layout: JunctionLayout, i: int, k: int, j: int | None, k2: int = 0) -
         return Path2D(np.array([p_far, p_in, p_out, p_end]))
     t = np.linalg.solve(A, p_out - p_in)[0]
     ctrl = p_in + t * d_in
-    f = np.linspace(0.0, 1.0, 31)[:, None]
-    curve = (1 - f) ** 2 * p_in + 2 * f * (1 - f) * ctrl + f ** 2 * p_out
+    f = np.linspace(0.0, 1.0, 41)[:, None]
+    # a cubic Bézier with both inner control points at the corner: its curvature is zero at
+    # both ends, so the steering winds in and out instead of jumping at the stop points
+    curve = (1 - f) ** 3 * p_in + 3 * f * (1 - f) * ctrl + f ** 3 * p_out
     return Path2D(np.vstack([p_far, curve, p_end]))
 
 
@@ -98,7 +101,7 @@ def _frame_boxes(c: _Cand, times: np.ndarray) -> np.ndarray:
     half = c.size[:2] / 2
     local = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * half
     for f, t in enumerate(times):
-        x, y, yaw = c.path.pose(c.s0 + c.speed * t)
+        x, y, yaw = c.path.pose(c.path.arc(c.s0, c.speed, t))
         R = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
         out[f] = local @ R.T + [x, y]
     return out

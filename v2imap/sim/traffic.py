@@ -23,6 +23,7 @@ from v2imap.core.trajectory import Trajectory
 from v2imap.sim.intersection import IntersectionLayout, build_intersection, ground_height
 from v2imap.sim.lidar import HDL32E, VLP16, LidarModel
 from v2imap.sim.meshes import box_mesh, merge_parts, sphere_mesh
+from v2imap.sim.paths import Path2D
 from v2imap.sim.scene import Scene, SceneMesh
 
 __all__ = [
@@ -62,36 +63,9 @@ _PAINT = [(0.75, 0.1, 0.1), (0.1, 0.2, 0.6), (0.85, 0.85, 0.85), (0.08, 0.08, 0.
 
 
 @dataclass
-class Path2D:
-    """A polyline on the ground; poses by arc length, clamped at both ends (an actor that runs
-    out of path stops there)."""
-
-    points: np.ndarray
-
-    def __post_init__(self) -> None:
-        self.points = np.asarray(self.points, dtype=np.float64).reshape(-1, 2)
-        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
-        self.s = np.concatenate([[0.0], np.cumsum(seg)])
-
-    @property
-    def length(self) -> float:
-        return float(self.s[-1])
-
-    def pose(self, s: float) -> tuple[float, float, float]:
-        """(x, y, heading) at arc length ``s``."""
-        s = float(np.clip(s, 0.0, self.length))
-        i = int(np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.s) - 2))
-        a, b = self.points[i], self.points[i + 1]
-        f = (s - self.s[i]) / max(self.s[i + 1] - self.s[i], 1e-12)
-        p = a + f * (b - a)
-        d = b - a
-        return float(p[0]), float(p[1]), float(np.arctan2(d[1], d[0]))
-
-
-@dataclass
 class Actor:
-    """A traffic participant: moves along ``path`` at ``speed`` (m/s), at arc length ``s0`` at
-    the first frame. ``mesh`` is given in its box frame (origin at the box centre, x along the
+    """A traffic participant: moves along ``path`` at ``speed`` (m/s; slower through bends, see
+    :mod:`v2imap.sim.paths`), at arc length ``s0`` at the first frame. ``mesh`` is given in its box frame (origin at the box centre, x along the
     heading), its extents are exactly ``size_lwh``."""
 
     track_id: int
@@ -104,7 +78,7 @@ class Actor:
     role: str = "moving"   # moving | queued | parked | waiting | ego
 
     def arc(self, t_s: float) -> float:
-        return self.s0 + self.speed * t_s
+        return self.path.arc(self.s0, self.speed, t_s)
 
     def T_world_object(self, t_s: float, layout: IntersectionLayout) -> np.ndarray:
         x, y, yaw = self.path.pose(self.arc(t_s))
@@ -116,7 +90,7 @@ class Actor:
         if s <= 0.0 or s >= self.path.length or self.speed == 0.0:
             return np.zeros(3)
         _, _, yaw = self.path.pose(s)
-        return np.array([np.cos(yaw), np.sin(yaw), 0.0]) * self.speed
+        return np.array([np.cos(yaw), np.sin(yaw), 0.0]) * self.path.speed_at(self.s0, self.speed, t_s)
 
 
 @dataclass
@@ -376,14 +350,17 @@ class _Placer:
 
 
 def build_scenario(seed: int = 0, frames: int = 30, *, rate_hz: float = 10.0,
-                   scene: Scene | None = None) -> Scenario:
+                   scene: Scene | None = None, traffic_seed: int = 0) -> Scenario:
     """The intersection of ``seed`` with traffic for ``frames`` frames at ``rate_hz``.
 
     Track id 0 is the ego vehicle (northbound, inner lane, crossing the centre at mid-recording),
-    1 the car ahead of it; the rest are numbered as placed."""
+    1 the car ahead of it; the rest are numbered as placed. ``traffic_seed`` > 0 draws another
+    traffic (queues, flows, crossing users, the same roles and places) over the same static
+    scene; 0 is the seed's own."""
     scene = scene if scene is not None else build_intersection(seed)
     layout: IntersectionLayout = scene.meta["layout"]
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 5]))
+    entropy = [int(seed), 5] if not traffic_seed else [int(seed), 5, int(traffic_seed)]
+    rng = np.random.default_rng(np.random.SeedSequence(entropy))
     lane = [layout.lane_center(0), layout.lane_center(1)]
     duration = max(frames - 1, 1) / rate_hz
     placer = _Placer(rng, duration / 2)

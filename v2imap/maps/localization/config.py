@@ -161,7 +161,12 @@ class TrackingConfig:
     # a frame failing only the NVTL floor whose local search lands next to the prediction
     # keeps tracking (not a restart)
     reverify: bool = True
-    velocity_window_s: float = 0.5        # constant-velocity estimate over this window
+    velocity_window_s: float = 0.5        # motion estimate over this window
+    # fit a constant acceleration over the window (5+ poses; per axis where it stands out of
+    # the fixes' scatter by 3 standard errors): a car brakes and pulls away at
+    # 2-4 m/s^2, and a window's mean velocity lags the current one by a * window / 2 (0.75 m/s
+    # at 3 m/s^2), which the deskew of the next sweep turns into centimetres of skew
+    acceleration: bool = True
     max_bridge_s: float = 3.0             # longer gaps: state lost, local search when back
     process_noise_m_per_s: float = 0.5    # covariance growth while bridging
     process_noise_deg_per_s: float = 2.0

@@ -157,7 +157,7 @@ class Localizer:
         o = self.config.scan
         if scan is None or len(scan.points_xyz) < o.min_points:
             return None
-        velocity = self.motion.velocity if self.initialized else None
+        velocity = self.motion.velocity_at(scan.stamp_ns) if self.initialized else None
         prep = prepare_scan(scan.points_xyz, self.config, self.rng,
                             time_offset_ns=scan.fields.get("time_offset_ns"), velocity=velocity)
         return None if len(prep.points_xyz) < o.min_points // 4 else prep
@@ -165,8 +165,9 @@ class Localizer:
     # -- states -----------------------------------------------------------------------------
     def _result(self, idx: int, stamp: int, T: np.ndarray, state: str, source: str, reason: str,
                 res, T_pred: np.ndarray | None) -> FrameResult:
+        extra = self.motion.consistency_cov() if state in ("tracking", "recovered") else None
         return FrameResult.from_registration(idx, stamp, T, state, source, reason, res, T_pred,
-                                             self.motion.cov)
+                                             self.motion.cov, extra_cov=extra)
 
     def _accept(self, T: np.ndarray, stamp: int, res, *, update_velocity: bool) -> None:
         self.motion.accept(T, stamp, None if res is None else res.covariance,

@@ -59,10 +59,11 @@ class FrameResult:
     @classmethod
     def from_registration(cls, index: int, stamp_ns: int, T: np.ndarray, state: str, source: str,
                           reason: str, res, T_pred: np.ndarray | None,
-                          belief_cov: np.ndarray) -> FrameResult:
+                          belief_cov: np.ndarray, extra_cov: np.ndarray | None = None) -> FrameResult:
         """A frame's result with the metrics of the NDT result ``res`` (or none), the jump
         against the prediction ``T_pred`` (when given) and the covariance: the belief's
-        ``belief_cov`` for bridged / lost frames and frames without a result, else NDT's."""
+        ``belief_cov`` for bridged / lost frames and frames without a result, else NDT's plus
+        ``extra_cov`` (the fixes' scatter against the motion, ``MotionModel.consistency_cov``)."""
         fr = cls(index, stamp_ns, np.array(T, float), state, source, reason)
         if res is not None:
             fr.nvtl = float(res.nvtl)
@@ -76,6 +77,8 @@ class FrameResult:
             fr.jump_deg = rotation_angle_deg(invert_T(T_pred) @ T)
         cov = belief_cov if state in ("bridged", "lost") or res is None else np.asarray(res.covariance, float)
         fr.covariance = np.array(cov, float)
+        if extra_cov is not None and res is not None and state not in ("bridged", "lost"):
+            fr.covariance = fr.covariance + extra_cov
         if np.isfinite(fr.covariance).all():
             d = np.sqrt(np.clip(np.diag(fr.covariance), 0, None))
             fr.std_xyz_m = d[:3]
