@@ -27,7 +27,15 @@ do not count in their own scenario. With a cell's weight ``w`` (its area's weigh
 
     score = (1 - λ) · E_w[q | empty]  +  λ · mean over scenarios E_w[q | scenario]
 
-where λ is ``occlusion_weight`` and every q is the expectation over the traffic. A rig counts
+where λ is ``occlusion_weight`` and every q is the expectation over the traffic. Where the
+world's traffic was surveyed (a simulator world: :func:`v2imap.rig.world.truck_sightings`) and
+``truck_presence`` is on, each scenario weighs instead by the share of the time ``p_s`` a truck
+stands at its place (at the head of its queue, or in the junction where it waits to turn):
+
+    score = E_w[q | empty]  +  Σ_s p_s · (E_w[q | scenario s] − E_w[q | empty])
+
+the expected quality to first order in the trucks (each one's loss counted where it stands,
+as often as it stands there). A rig counts
 an object if any of its sensors sees it: its quality per cell and scenario is the maximum over
 its sensors. Coverage figures are the shares of the weight with ``n >= N`` for the object
 alone (empty scene: ``coverage``; averaged over the scenarios: ``occlusion_coverage``) and, in
@@ -79,6 +87,7 @@ class ScoringConfig:
     occlusion_weight: float = 0.5        # λ: share of the score from the occlusion scenarios
     traffic: float | None = None         # ρ: chance each neighbour slot of a vehicle is taken (None: the world's)
     headway: float = 2.5                 # m bumper to bumper between queued vehicles
+    truck_presence: bool = True          # weigh the scenarios by the world's surveyed trucks, where it has them
 
     def __post_init__(self) -> None:
         if not 0.1 <= self.grid <= 10.0:
@@ -135,6 +144,7 @@ class ScoringPlan:
     neighbour_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, len(SLOTS), 3)))  # (M, S, 3)
     neighbour_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))   # (M,) slots present
     patterns: np.ndarray = field(default_factory=lambda: np.zeros(1, np.int64))        # (1 + K,) taken slots
+    presence: np.ndarray | None = None   # (scenarios,) share of the time a truck stands there; None: λ
 
 
 def _queues(world: PlanWorld, config: ScoringConfig) -> tuple[list[str], list[np.ndarray]]:
@@ -199,8 +209,41 @@ def plan_scoring(world: PlanWorld, config: ScoringConfig) -> ScoringPlan:
             excluded.append(points_in_boxes(cells.xy, boxes, margin=0.5)[sample_cell])
     rho = float(world.traffic if config.traffic is None else config.traffic)
     off, mask = _neighbours(world, cells, sample_cell, sample_class, classes, config.headway)
+    presence = None
+    if config.truck_presence and trucks and getattr(world, "trucks", None) is not None:
+        presence = truck_presence(trucks, world.trucks)
     return ScoringPlan(cells, sample_cell, sample_class, classes, weight, needed, names, trucks,
-                       excluded, config, rho, off, mask, occupancy_patterns(rho))
+                       excluded, config, rho, off, mask, occupancy_patterns(rho), presence)
+
+
+def truck_presence(truck_poses: list[np.ndarray], sightings: np.ndarray) -> np.ndarray:
+    """Per scenario, the share of the time a truck stands at its first place (the head of the
+    queue, or the turning place): the summed weights of the ``sightings`` (N, 4: x, y, yaw,
+    weight) whose centre lies within half a truck's length along and 1.5 m across that place,
+    heading the same way (within 30°)."""
+    out = np.zeros(len(truck_poses))
+    if len(sightings) == 0:
+        return out
+    half = TRUCK.size_lwh[0] / 2
+    for s, poses in enumerate(truck_poses):
+        x, y, _, yaw = poses[0]
+        d = sightings[:, :2] - (x, y)
+        u = d[:, 0] * np.cos(yaw) + d[:, 1] * np.sin(yaw)
+        v = -d[:, 0] * np.sin(yaw) + d[:, 1] * np.cos(yaw)
+        same = np.abs((sightings[:, 2] - yaw + np.pi) % (2 * np.pi) - np.pi) < _ALIGNED
+        out[s] = float(np.sum(sightings[same & (np.abs(u) < half) & (np.abs(v) < 1.5), 3]))
+    return out
+
+
+def _mix(empty: float, occ: list[float], plan: ScoringPlan) -> float:
+    """The score from the expected quality in the empty scene and in each scenario (module
+    docstring: λ-weighted mean, or weighted by the trucks' presence)."""
+    if not occ:
+        return empty
+    if plan.presence is not None:
+        return empty + float(np.dot(plan.presence, np.asarray(occ) - empty))
+    lam = plan.config.occlusion_weight
+    return (1 - lam) * empty + lam * float(np.mean(occ))
 
 
 def _lane_width(area) -> float:
@@ -364,7 +407,6 @@ def _car_status(mount: Mount, depth: np.ndarray, plan: ScoringPlan, world: PlanW
 def _figures(q: np.ndarray, seen: np.ndarray, traffic_seen: np.ndarray, plan: ScoringPlan,
              status: np.ndarray, areas) -> dict:
     """Score, coverage, occlusion coverage, blind area, per area."""
-    lam = plan.config.occlusion_weight if len(plan.scenarios) else 0.0
     w = plan.weight
 
     def mean(values, weights):
@@ -377,7 +419,7 @@ def _figures(q: np.ndarray, seen: np.ndarray, traffic_seen: np.ndarray, plan: Sc
         occ_cov.append(mean(seen[s + 1], ws))
     empty_q = mean(q[0], w)
     fig = {
-        "score": (1 - lam) * empty_q + lam * (float(np.mean(occ_q)) if occ_q else 0.0),
+        "score": _mix(empty_q, occ_q, plan),
         "quality": empty_q,
         "coverage": mean(seen[0], w),
         "traffic_coverage": mean(traffic_seen, w),
@@ -444,14 +486,13 @@ def score_mount(world: PlanWorld, plan: ScoringPlan, mount: Mount, *, use_kernel
 def rig_score_value(plan: ScoringPlan, members: list[CandidateScore]) -> float:
     """The score of a rig alone (what the search compares; :func:`score_rig` gives every figure)."""
     q = members[0].quality if len(members) == 1 else np.max(np.stack([m.quality for m in members]), axis=0)
-    lam = plan.config.occlusion_weight if len(plan.scenarios) else 0.0
     w = plan.weight
     empty = float(np.dot(q[0], w) / w.sum()) if w.sum() > 0 else 0.0
     occ = []
     for s, ex in enumerate(plan.excluded):
         ws = np.where(ex, 0.0, w)
         occ.append(float(np.dot(q[s + 1], ws) / ws.sum()) if ws.sum() > 0 else 0.0)
-    return (1 - lam) * empty + lam * (float(np.mean(occ)) if occ else 0.0)
+    return _mix(empty, occ, plan)
 
 
 def score_rig(plan: ScoringPlan, members: list[CandidateScore], areas) -> RigScore:

@@ -15,7 +15,7 @@ from v2imap.rig.areas import DEFAULT_CLASSES, Area, read_areas_geojson
 from v2imap.rig.structures import Structures, find_structures
 
 __all__ = ["PlanWorld", "sim_world", "map_world", "intersection_areas", "junction_areas", "traffic_level",
-           "DEFAULT_TRAFFIC"]
+           "truck_sightings", "DEFAULT_TRAFFIC", "TRAFFIC_DRAWS"]
 
 # A real map has no traffic to measure: half the queue slots taken, as on a signalised
 # junction whose red half of the approaches queue while the green half flows.
@@ -23,6 +23,11 @@ DEFAULT_TRAFFIC = 0.5
 # Bumper-to-bumper gap under which two vehicles in a lane stand in one queue (queues stand
 # 2-3 m apart; moving traffic keeps 10 m and more).
 QUEUE_GAP = 5.0
+# Traffic draws of a simulator world whose trucks give the truck scenarios' weights
+# (:func:`truck_sightings`), and the first draw's traffic seed (draws apart from the seed's own
+# traffic and from those the validation bench measures on).
+TRAFFIC_DRAWS = 8
+FIRST_SURVEY_DRAW = 100
 
 
 @dataclass
@@ -46,6 +51,10 @@ class PlanWorld:
     traffic
         Chance that each queue slot next to a vehicle (ahead, behind, beside) is taken: a
         simulator world's own level (:func:`traffic_level`), for a map the default below.
+    trucks
+        (N, 4) x, y, yaw, weight: where the world's trucks stand, each sighting weighted by the
+        share of the surveyed frames it stands for (:func:`truck_sightings`); None for a map
+        (the truck scenarios then count alike).
     """
 
     name: str
@@ -55,6 +64,7 @@ class PlanWorld:
     structures: Structures
     bounds: tuple[tuple[float, float], tuple[float, float]]
     traffic: float = DEFAULT_TRAFFIC
+    trucks: np.ndarray | None = None
 
     def check_areas(self) -> None:
         """Every area inside the scene's bounds, else an InputError naming it."""
@@ -179,10 +189,12 @@ def junction_areas(layout, extent: float = 40.0) -> list[Area]:
     return areas
 
 
-def sim_world(name: str = "fourway", seed: int = 0, *, extent: float = 40.0) -> PlanWorld:
+def sim_world(name: str = "fourway", seed: int = 0, *, extent: float = 40.0,
+              traffic_draws: int = TRAFFIC_DRAWS) -> PlanWorld:
     """A simulator world (:func:`v2imap.sim.build_world`): its static scene, ground and areas
-    out to ``extent`` metres from the centre, and the traffic level of its recording of 30
-    frames (:func:`traffic_level`).
+    out to ``extent`` metres from the centre, the traffic level of its recording of 30
+    frames (:func:`traffic_level`) and where its trucks stand over ``traffic_draws`` draws of
+    its traffic (:func:`truck_sightings`; 0: none, the truck scenarios then count alike).
 
     Raises
     ------
@@ -211,8 +223,29 @@ def sim_world(name: str = "fourway", seed: int = 0, *, extent: float = 40.0) -> 
     areas = junction_areas(layout, extent) if junction else intersection_areas(layout, extent)
     structures = find_structures(_static_points(scene), gz)
     e = float(layout.extent)
+    trucks = truck_sightings(name, seed, traffic_draws) if traffic_draws > 0 else None
     return PlanWorld(f"{name} seed {seed}", scene.caster(), gz, areas, structures, ((-e, e), (-e, e)),
-                     traffic_level(scenario, areas))
+                     traffic_level(scenario, areas), trucks)
+
+
+def truck_sightings(name: str, seed: int, draws: int = TRAFFIC_DRAWS, *, frames: int = 30,
+                    every: int = 5) -> np.ndarray:
+    """Where the trucks of simulator world ``name``, ``seed`` stand: every truck box of every
+    ``every``-th of ``frames`` frames of ``draws`` traffic draws (traffic seeds from
+    :data:`FIRST_SURVEY_DRAW` on: a survey of the world's traffic, not the recordings a
+    validation measures on), as (N, 4) x, y, yaw and weight ``1 / (draws · frames surveyed)``
+    (the weights of the sightings at one place sum to the share of the time a truck stands
+    there)."""
+    from v2imap.sim import build_world
+
+    rows = []
+    for k in range(draws):
+        scn = build_world(name, seed, frames=frames, traffic_seed=FIRST_SURVEY_DRAW + k)
+        stamps = scn.stamps_ns[::every]
+        for st in stamps:
+            rows += [(b.center_xyz[0], b.center_xyz[1], b.yaw, 1.0 / (draws * len(stamps)))
+                     for b in scn.world_boxes(int(st)) if b.label == "Truck"]
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 4)
 
 
 def _voxel_mesh(keys: np.ndarray, origin: np.ndarray, voxel: float):

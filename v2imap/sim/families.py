@@ -111,7 +111,7 @@ def list_worlds() -> tuple[str, ...]:
 
 
 def build_world(name: str = DEFAULT_WORLD, seed: int = 0, frames: int = 30, *,
-                rate_hz: float = 10.0) -> Scenario:
+                rate_hz: float = 10.0, traffic_seed: int = 0) -> Scenario:
     """The scenario of world family ``name`` for ``seed``: static scene, traffic for ``frames``
     frames at ``rate_hz``, both rigs.
 
@@ -123,6 +123,11 @@ def build_world(name: str = DEFAULT_WORLD, seed: int = 0, frames: int = 30, *,
         Draws the layout, furniture, mount, traffic and the ego's approach.
     frames, rate_hz
         Length and rate of the recording.
+    traffic_seed
+        0: the seed's own traffic. Any other value draws another traffic over the same layout,
+        static scene, mount and traffic level (``TrafficSpec``): in the junction families the
+        ego's approach (the green road) is arm ``(seed + traffic_seed) % arms``; in ``fourway``
+        the roles keep their places (:func:`~v2imap.sim.traffic.build_scenario`).
 
     Returns
     -------
@@ -131,14 +136,16 @@ def build_world(name: str = DEFAULT_WORLD, seed: int = 0, frames: int = 30, *,
         the ego is track id 0.
     """
     if name == DEFAULT_WORLD:
-        return build_scenario(seed, frames, rate_hz=rate_hz)
+        return build_scenario(seed, frames, rate_hz=rate_hz, traffic_seed=traffic_seed)
     if name not in _FAMILIES:
         raise UsageError(f"unknown world {name!r}: use one of {', '.join(WORLDS)}", field="world")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 41, WORLDS.index(name)]))
     layout, mount, traffic, furniture, rs_model, v_model = _FAMILIES[name](rng)
     scene = build_junction(layout, mount, seed, furniture_density=furniture)
-    actors = junction_traffic(layout, int(seed) % len(layout.arms), rng, frames=frames, rate_hz=rate_hz,
-                              spec=traffic)
+    if traffic_seed:
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 41, WORLDS.index(name), int(traffic_seed)]))
+    approach = (int(seed) + int(traffic_seed)) % len(layout.arms)
+    actors = junction_traffic(layout, approach, rng, frames=frames, rate_hz=rate_hz, spec=traffic)
     roadside, vehicle = make_rigs(rs_model, v_model, scene.meta["T_mount_lidar"])
     scene.meta["world"] = name
     return Scenario(int(seed), scene, actors, roadside, vehicle, scene.meta["T_world_mount"], int(frames),
