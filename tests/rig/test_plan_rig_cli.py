@@ -41,6 +41,8 @@ def test_outputs(plan):
     assert s["candidates"] == 8 and len(s["occlusion_scenarios"]) == 12     # 8 stop-line queues, 4 turning
     assert sum(n.endswith("_turning") for n in s["occlusion_scenarios"]) == 4
     assert s["traffic"]["source"] == "world" and 0 < s["traffic"]["level"] < 1
+    presence = s["traffic"]["truck_presence"]          # surveyed from the world's traffic draws
+    assert set(presence) == set(s["occlusion_scenarios"]) and all(0 <= p <= 1 for p in presence.values())
     assert all(0 <= float(r["traffic_coverage"]) <= float(r["coverage"]) + 1e-9 for r in rows)
     rig = s["rig"]
     assert rig["method"] == "exhaustive" and rig["rigs_scored"] == 28 and len(rig["members"]) == 2

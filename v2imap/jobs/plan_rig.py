@@ -195,7 +195,10 @@ def run_plan_rig(config: PlanRigConfig, *, progress: Callable | None = None) -> 
             "grid_m": config.scoring.grid, "occlusion_scenarios": plan.scenarios,
             "traffic": {"level": round(plan.traffic, 4),
                         "source": "config" if config.scoring.traffic is not None else "world",
-                        "headway_m": config.scoring.headway, "patterns": int(len(plan.patterns) - 1)},
+                        "headway_m": config.scoring.headway, "patterns": int(len(plan.patterns) - 1),
+                        "truck_presence": (None if plan.presence is None else
+                                           {n: round(float(p), 4) for n, p in
+                                            zip(plan.scenarios, plan.presence, strict=True)})},
             "sensors": {s.name: s.to_dict() for s in sensors},
             "poles": [{"name": p.name, "x": round(p.x, 3), "y": round(p.y, 3), "height": round(p.height, 2)}
                       for p in world.structures.poles],
