@@ -263,3 +263,67 @@ def test_pack_keys_kernel_equals_numpy_twin_and_keeps_the_range_check():
     with pytest.raises(InputError, match="km from the map origin"):
         occ.integrate(np.array([[1e6, 0.0, 0.0]]), None, 0)
     assert len(occ) == 0
+
+
+def test_eigh3_equals_numpy_eigh_on_degenerate_matrices():
+    """The kernels' 3×3 Jacobi eigen-decomposition against LAPACK's: random covariances and the
+    degenerate ones voxels give (all zero, isotropic, planar, a line, two equal eigenvalues)."""
+    from v2imap.maps._gaussian_kernels import eigh3
+
+    rng = np.random.default_rng(12)
+    X = rng.normal(size=(400, 3, 3)) * rng.uniform(1e-3, 1.0, (400, 1, 3))
+    S = X @ X.transpose(0, 2, 1)
+    R = np.linalg.qr(rng.normal(size=(100, 3, 3)))[0]
+    S[:100] = R @ np.diag([1e-9, 1e-3, 1.0]) @ R.transpose(0, 2, 1)  # a plane
+    S[100:200] = R @ np.diag([0.2, 0.2, 1.0]) @ R.transpose(0, 2, 1)  # two equal
+    S[200:300] = R @ np.diag([1e-12, 1e-12, 4.0]) @ R.transpose(0, 2, 1)  # a line
+    S[300], S[301] = 0.0, np.eye(3) * 0.3
+    lam, vec, work = np.empty((len(S), 3)), np.empty((len(S), 3, 3)), np.empty((3, 3))
+    for i in range(len(S)):
+        eigh3(S[i], lam[i], vec[i], work)
+    lam0 = np.linalg.eigh(S)[0]
+    scale = np.maximum(np.abs(lam0).max(axis=1), 1e-300)
+    assert (np.abs(lam - lam0).max(axis=1) / scale).max() < 1e-13
+    assert np.all(np.diff(lam, axis=1) >= 0)
+    np.testing.assert_allclose(vec.transpose(0, 2, 1) @ vec, np.broadcast_to(np.eye(3), S.shape),
+                               atol=1e-13)
+    rebuilt = np.einsum("nij,nj,nkj->nik", vec, lam, vec)
+    assert (np.abs(rebuilt - S).max(axis=(1, 2)) / scale).max() < 1e-13
+
+
+def test_gaussian_kernels_equal_numpy_twin():
+    """The voxel Gaussians derived by the kernels against the numpy twin (LAPACK's eigh), with
+    the line rule and line support, the edge-on rule and ndt_omp's covariance model, the
+    sums added in several batches: the same voxels, Gaussians to round-off."""
+    from v2imap.maps.voxel_gaussians import VoxelLevel
+
+    rng = np.random.default_rng(13)
+    ground = np.column_stack([rng.uniform(-20, 20, (8000, 2)), rng.normal(0.0, 0.01, 8000)])
+    rings = [np.column_stack([r * np.cos(a), r * np.sin(a), np.full_like(a, 0.05)])
+             for r in (5.0, 9.0, 14.0) for a in [rng.uniform(-np.pi, np.pi, 800)]]
+    wall = np.column_stack([np.full(3000, 8.0), rng.uniform(-5, 5, 3000), rng.uniform(0, 3, 3000)])
+    blob = rng.normal(size=(2000, 3)) * [1.5, 1.0, 0.6] + [-6.0, 4.0, 1.0]
+    pts = np.vstack([ground, *rings, wall, blob])[rng.permutation(8000 + 2400 + 3000 + 2000)]
+    settings = ({"line_ratio": 0.1, "line_support": 1},
+                {"line_ratio": 0.1, "line_support": 1, "viewpoint": (0.0, 0.0, 1.5),
+                 "edge_on_deg": 2.0},
+                {"covariance_model": "ndt_omp"}, {})
+    for kw in settings:
+        levels = [VoxelLevel(1.0, origin=(0.3183, 0.2718, 0.1414), backend=b, **kw)
+                  for b in ("numba", "numpy")]
+        for part in np.array_split(pts, 4):
+            for lvl in levels:
+                lvl.add_points(part)
+                lvl.valid  # noqa: B018 - derived now, the next batch re-derives its voxels
+        a, b = levels
+        n = a.n_voxels
+        np.testing.assert_array_equal(a.valid[:n], b.valid[:n])
+        np.testing.assert_array_equal(a._line[:n], b._line[:n])
+        assert a.num_gaussians > 100, kw
+        assert a._line[:n].any() == (kw.get("line_ratio", 0) > 0)
+        ok = a.valid[:n] == 1
+        np.testing.assert_allclose(a.means[:n][ok], b.means[:n][ok], rtol=0, atol=1e-12)
+        scale = np.abs(b.icov[:n][ok]).max(axis=1, keepdims=True)
+        assert (np.abs(a.icov[:n][ok] - b.icov[:n][ok]) / scale).max() < 1e-10, kw
+    assert levels[0].coarsened(2).backend == "numba"
+    assert VoxelLevel(1.0, backend="numpy").coarsened(2).backend == "numpy"

@@ -18,6 +18,7 @@ filter, when a filter removes most of a scan.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -67,16 +68,32 @@ def range_crop(points_xyz: np.ndarray, min_range_m: float, max_range_m: float,
         The kept points' mask, the minimum range applied and the points removed per filter.
     """
     pts = np.asarray(points_xyz, dtype=np.float64).reshape(-1, 3)
-    r = np.linalg.norm(pts, axis=1)
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    # np.linalg.norm(pts, axis=1)'s operations in its order (the same bits), without its
+    # reduction over a 3-wide axis, which costs several times more
+    r = np.sqrt(x * x + y * y + z * z)
     finite = np.isfinite(r)
     lo = float(min_range_m)
-    if min_range_ratio is not None and finite.any():
-        lo = min(lo, float(min_range_ratio) * float(np.median(r[finite])))
+    n_fin = int(np.count_nonzero(finite))
+    if min_range_ratio is not None and n_fin:
+        lo = min(lo, _median_cut(r, finite, n_fin, lo, float(min_range_ratio)))
     near = finite & (r < lo)
     far = finite & (r > max_range_m)
     keep = finite & ~near & ~far
     removed = {"non_finite": int((~finite).sum()), "near": int(near.sum()), "far": int(far.sum())}
     return RangeCrop(keep, lo, removed, len(pts))
+
+
+def _median_cut(r: np.ndarray, finite: np.ndarray, n_fin: int, lo: float, ratio: float) -> float:
+    """``ratio`` times the median of the finite ranges, or ``lo`` itself when that product is
+    surely at least ``lo`` (the smaller is all :func:`range_crop` takes): the middle values
+    are then at or beyond ``lo / ratio`` (a margin above round-off), which a count of the
+    ranges below it tells without sorting."""
+    if ratio > 0 and math.isfinite(lo) and lo > 0:
+        bound = lo / ratio * (1.0 + 1e-12)
+        if np.count_nonzero(r < bound) <= (n_fin - 1) // 2:  # both middle values >= bound
+            return lo
+    return ratio * float(np.median(r[finite]))
 
 
 @dataclass

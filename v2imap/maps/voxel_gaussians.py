@@ -22,6 +22,11 @@ eigenvalue, so noise-free planes keep their Gaussians.
 ``covariance_model="ndt_omp"`` instead reproduces koide3/ndt_omp: the ML covariance times
 (n-1)/n and negative-eigenvalue voxels dropped.
 
+The Gaussians are derived by numba kernels (``backend="numba"``, :mod:`v2imap.maps._gaussian_kernels`:
+one pass per batch of voxels with a Jacobi eigen-decomposition of each 3×3 covariance) or by
+the numpy twin (``backend="numpy"``: ``np.linalg.eigh``, LAPACK) that the tests compare them
+against; the two agree to round-off, not to the last bit.
+
 Line voxels (``line_ratio`` > 0): a voxel whose middle eigenvalue is below ``line_ratio`` times
 the largest has no Gaussian. Its points lie along a line (in a scan: one or two scan lines
 grazing the voxel, typical of the ground and of far walls); PCL's clamp then turns it into a
@@ -62,7 +67,8 @@ import numpy as np
 
 from v2imap.maps import _kernels as K
 
-__all__ = ["COVARIANCE_MODELS", "LINE_IN_PLANE_DEG", "PLANAR_RATIO", "VoxelLevel", "pack_ijk_limit"]
+__all__ = ["BACKENDS", "COVARIANCE_MODELS", "LINE_IN_PLANE_DEG", "PLANAR_RATIO", "VoxelLevel",
+           "pack_ijk_limit"]
 
 pack_ijk_limit = 1 << 20
 # a voxel counts as planar (its normal is defined) when λ0 < PLANAR_RATIO · λ1
@@ -118,20 +124,27 @@ def _covariances(n: np.ndarray, s: np.ndarray, q: np.ndarray, norm: np.ndarray):
 # "ndt_omp": koide3/ndt_omp's older PCL copy: the ML covariance times (n-1)/n, i.e.
 # (Σxx^T - n μμ^T)(n-1)/n², and a voxel with λ0 < 0, λ1 < 0 or λ2 <= 0 is dropped.
 COVARIANCE_MODELS = ("pcl", "ndt_omp")
+# how the Gaussians are derived (module docstring)
+BACKENDS = ("numba", "numpy")
 
 
 class VoxelLevel:
-    """Voxel Gaussians at one resolution (edge length in metres)."""
+    """Voxel Gaussians at one resolution (edge length in metres); ``backend``: ``"numba"``
+    (the kernels) or ``"numpy"`` (their twin), see the module docstring."""
 
     def __init__(self, resolution: float, *, min_points_per_voxel: int = 6,
                  eigenvalue_ratio: float = 0.01, origin=(0.0, 0.0, 0.0),
                  covariance_model: str = "pcl", line_ratio: float = 0.0,
-                 viewpoint=None, edge_on_deg: float = 0.0, line_support: int = 0) -> None:
-        if covariance_model not in COVARIANCE_MODELS:
-            from v2imap.core.errors import UsageError
+                 viewpoint=None, edge_on_deg: float = 0.0, line_support: int = 0,
+                 backend: str = "numba") -> None:
+        from v2imap.core.errors import UsageError
 
+        if covariance_model not in COVARIANCE_MODELS:
             raise UsageError(f"covariance_model must be one of {', '.join(COVARIANCE_MODELS)}, "
                              f"got {covariance_model!r}")
+        if backend not in BACKENDS:
+            raise UsageError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        self.backend = backend
         self.covariance_model = covariance_model
         self.resolution = float(resolution)
         # voxel (i, j, k) spans origin + [i, i+1) r ... ; every level of one map shares it
@@ -284,6 +297,9 @@ class VoxelLevel:
             around = K.flagged_block_ids(np.ascontiguousarray(self.ijk[ids]), self.table_keys,
                                          self.table_vals, self.line_support, self._line)
             ids = np.unique(np.concatenate([ids, around]))
+        if self.backend == "numba":
+            self._derive_kernels(ids)
+            return
         n = self.count[ids].astype(float)
         s = self.sum[ids]
         q = self.sxx[ids]
@@ -320,6 +336,34 @@ class VoxelLevel:
         self._valid[kept] = 1
         if self.line_support > 0 and line.any():
             self._line_surfaces(ids[line], mu[line], lam[line], vec[line], S[line])
+
+    def _derive_kernels(self, ids: np.ndarray) -> None:
+        """:meth:`_update_gaussians` (after its block step) by the kernels: the same steps."""
+        from v2imap.maps import _gaussian_kernels as G
+
+        m = len(ids)
+        line_mu, line_lam = np.empty((m, 3)), np.empty((m, 3))
+        line_vec, line_cov = np.empty((m, 3, 3)), np.empty((m, 3, 3))
+        edge_on = self.viewpoint is not None and self.edge_on_deg > 0
+        sin_edge = float(np.sin(np.radians(self.edge_on_deg))) if edge_on else 0.0
+        view = self.viewpoint if edge_on else np.zeros(3)
+        ids = np.ascontiguousarray(ids, dtype=np.int64)
+        line_ids = G.derive_gaussians(
+            ids, self.count, self.sum, self.sxx, self.ijk, self.origin, self.resolution,
+            self.min_points_per_voxel, self.covariance_model == "ndt_omp", self.eigenvalue_ratio,
+            self.line_ratio, view, sin_edge, PLANAR_RATIO, self._means, self._icov, self._valid,
+            self._line, line_mu, line_lam, line_vec, line_cov)
+        nl = len(line_ids)
+        if self.line_support <= 0 or nl == 0:
+            return
+        N, Sw, Q = K.block_sums(np.ascontiguousarray(self.ijk[line_ids]), self.table_keys,
+                                self.table_vals, self.line_support, self.ijk, self.count,
+                                self.sum, self.sxx, self.resolution)
+        G.line_surfaces(line_ids, N, Sw, Q, line_mu[:nl], line_lam[:nl], line_vec[:nl],
+                        line_cov[:nl], self.ijk, self.origin, self.resolution,
+                        self.eigenvalue_ratio, self.line_ratio, PLANAR_RATIO,
+                        float(np.sin(np.radians(LINE_IN_PLANE_DEG))), view, sin_edge,
+                        self._means, self._icov, self._valid)
 
     def _line_surfaces(self, ids: np.ndarray, mu: np.ndarray, lam: np.ndarray, vec: np.ndarray,
                        S: np.ndarray) -> None:
@@ -377,7 +421,8 @@ class VoxelLevel:
             line_ratio=self.line_ratio if line_ratio is None else line_ratio,
             viewpoint=self.viewpoint,
             edge_on_deg=self.edge_on_deg if edge_on_deg is None else edge_on_deg,
-            line_support=self.line_support if line_support is None else line_support)
+            line_support=self.line_support if line_support is None else line_support,
+            backend=self.backend)
         nv = self.n_voxels
         if nv == 0:
             return out
