@@ -327,3 +327,30 @@ def test_gaussian_kernels_equal_numpy_twin():
         assert (np.abs(a.icov[:n][ok] - b.icov[:n][ok]) / scale).max() < 1e-10, kw
     assert levels[0].coarsened(2).backend == "numba"
     assert VoxelLevel(1.0, backend="numpy").coarsened(2).backend == "numpy"
+
+
+def test_grid_probes_find_voxels_stored_past_their_home_slot():
+    # scattered voxels in small frames (the table stays near its full load): many keys sit
+    # after a collision, off their home slot, and the batched table reads must follow those
+    # chains as the single lookups do
+    from v2imap.maps._dynamic_kernels import _slot
+
+    rng = np.random.default_rng(3)
+    a = VoxelOccupancy(0.2, capacity=64)
+    pts = np.column_stack([rng.uniform(-8, 8, (30000, 2)), rng.uniform(-1.8, -1.6, 30000)])
+    pts = np.vstack([pts, rng.uniform(-500, 500, (30000, 3))])[rng.permutation(60000)]
+    for part in np.array_split(pts, 600):
+        a.integrate(part, None, 0)
+    home = np.array([_slot(k, a._table_bits) for k in a.keys[: a.n]])
+    where = {int(k): s for s, k in enumerate(a._table_keys) if k >= 0}
+    assert sum(where[int(k)] != h for k, h in zip(a.keys[: a.n], home, strict=True)) > 100
+    base = np.column_stack([np.floor(rng.uniform(-8, 8, (200, 2)) / 2.0) * 2.0,
+                            rng.uniform(-1.8, -1.6, 200)])
+    g1 = (np.arange(10) + 0.5) * 0.2
+    gz = np.linspace(-0.05, 0.05, 2)
+    gx, gy, gzz = np.meshgrid(g1, g1, gz, indexing="ij")
+    want = a.probe_groups(base, np.column_stack([gx.ravel(), gy.ravel(), gzz.ravel()]))
+    got = a.probe_grid_groups(base, g1, g1, gz)
+    assert len(want[0]) > 1000
+    for x, y in zip(got, want, strict=True):
+        np.testing.assert_array_equal(x, y)

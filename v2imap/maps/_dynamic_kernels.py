@@ -307,10 +307,13 @@ def _axis_cells(b, steps, voxel, offset):
 
 
 @njit(cache=True, inline="always")
-def _grid_group_voxels(b, gx, gy, gz, voxel, offset, nbits, table_keys, table_vals, bits, buf):
+def _grid_group_voxels(b, gx, gy, gz, voxel, offset, nbits, table_keys, table_vals, bits, buf,
+                       work):
     """The stored voxels (ascending) of the probe grid ``meshgrid(gx, gy, gz)`` around the
     anchor ``b`` (3,), each axis floored once and every voxel looked up once; ``ok`` False
-    when a cell is outside the key range."""
+    when a cell is outside the key range. ``work`` ((3, cells) int64) holds each cell's key,
+    home slot and the key stored there: the table is read for all cells in one pass (loads
+    that do not wait on each other), and only collisions probe further."""
     mask = (1 << bits) - 1
     lim = 1 << (2 * nbits)
     ii = _axis_cells(b[0], gx, voxel, offset)
@@ -319,15 +322,29 @@ def _grid_group_voxels(b, gx, gy, gz, voxel, offset, nbits, table_keys, table_va
     if (ii[0] < 0 or jj[0] < 0 or kk[0] < 0 or ii[-1] >= 2 * offset or jj[-1] >= 2 * offset
             or kk[-1] >= 2 * offset):
         return buf[:0], False
-    nb = 0
+    m = 0
     for i in ii:
         for j in jj:
             for k in kk:
-                idx = _find(i * lim + (j << nbits) + k, table_keys, table_vals, mask, bits)
-                if idx >= 0:
-                    buf[nb] = idx
-                    nb += 1
-    return np.sort(buf[:nb]), True  # distinct cells, distinct voxels
+                key = i * lim + (j << nbits) + k
+                work[0, m] = key
+                work[1, m] = _slot(key, bits)
+                m += 1
+    for a in range(m):
+        work[2, a] = table_keys[work[1, a]]
+    nb = 0
+    for a in range(m):
+        key, s, k = work[0, a], work[1, a], work[2, a]
+        while k != _EMPTY:
+            if k == key:
+                buf[nb] = table_vals[s]
+                nb += 1
+                break
+            s = (s + 1) & mask
+            k = table_keys[s]
+    out = buf[:nb]
+    out.sort()
+    return out, True  # distinct cells, distinct voxels
 
 
 @njit(cache=True)
@@ -340,10 +357,11 @@ def probe_grid_groups(base, gx, gy, gz, voxel, offset, nbits, table_keys, table_
     pos = np.empty(ng * cap, dtype=np.int64)
     vid = np.empty(ng * cap, dtype=np.int64)
     buf = np.empty(cap, dtype=np.int64)
+    work = np.empty((3, cap), dtype=np.int64)
     m = 0
     for g in range(ng):
         hits, ok = _grid_group_voxels(base[g], gx, gy, gz, voxel, offset, nbits, table_keys,
-                                      table_vals, bits, buf)
+                                      table_vals, bits, buf, work)
         if not ok:
             return pos[:0], vid[:0], False
         for a in range(len(hits)):
@@ -385,9 +403,10 @@ def grid_group_heights(base, gx, gy, gz, voxel, offset, nbits, table_keys, table
     ng = base.shape[0]
     cnt, hsum, hsq = np.zeros(ng), np.zeros(ng), np.zeros(ng)
     buf = np.empty(len(gx) * len(gy) * len(gz), dtype=np.int64)
+    work = np.empty((3, len(buf)), dtype=np.int64)
     for g in range(ng):
         hits, ok = _grid_group_voxels(base[g], gx, gy, gz, voxel, offset, nbits, table_keys,
-                                      table_vals, bits, buf)
+                                      table_vals, bits, buf, work)
         if not ok:
             return cnt, hsum, hsq, False
         for a in range(len(hits)):

@@ -92,14 +92,14 @@ def level_on_ground(pts_sensor: np.ndarray, T_local_sensor: np.ndarray, occupanc
     T = T_local_sensor
     # the frame's ground points (sensor frame) do not depend on the pose: found once
     r_xy = np.hypot(pts_sensor[:, 0], pts_sensor[:, 1])
-    g = ground_mask(pts_sensor) & (r_xy < config.radius_m)
-    T1 = _ground_step(pts_sensor, T, occupancy, config, g)
+    ground = pts_sensor[ground_mask(pts_sensor) & (r_xy < config.radius_m)]
+    T1 = _ground_step(ground, T, occupancy, config)
     if T1 is T:
         return T
     d_m, d_deg = pose_delta(T, T1)
     if d_m < 1e-3 and d_deg < 2e-3:
         return T1
-    return _ground_step(pts_sensor, T1, occupancy, config, g)
+    return _ground_step(ground, T1, occupancy, config)
 
 
 def _frame_columns(src: np.ndarray, cell: float, backend: str = "numba"):
@@ -163,13 +163,13 @@ def _tilt_and_lift(coef: np.ndarray, c0: np.ndarray, config: GroundConfig) -> np
     return C
 
 
-def _ground_step(pts_sensor: np.ndarray, T: np.ndarray, occ: VoxelOccupancy,
-                 config: GroundConfig, g: np.ndarray) -> np.ndarray:
-    """One levelling step (module docstring) with the frame's ground points ``g``; ``T``
-    itself where there is too little ground."""
-    if g.sum() < 200 or len(occ) == 0:
+def _ground_step(ground_sensor: np.ndarray, T: np.ndarray, occ: VoxelOccupancy,
+                 config: GroundConfig) -> np.ndarray:
+    """One levelling step (module docstring) with the frame's ground points ``ground_sensor``
+    ((N, 3), sensor frame); ``T`` itself where there is too little ground."""
+    if len(ground_sensor) < 200 or len(occ) == 0:
         return T
-    src = to_local(pts_sensor[g], T)
+    src = to_local(ground_sensor, T)
     col_ij, fcnt, fz, fsd, fx, fy = _frame_columns(src, config.cell_m)
     # only the columns flat in the frame can count: the map is probed in those alone
     flat = (fcnt >= 3) & (fsd < config.max_spread_m)
