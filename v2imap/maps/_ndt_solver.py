@@ -8,8 +8,11 @@ defines, ``δ = (τ, ω)`` with ``T = [Exp(ω) R, t + τ]``.
 from __future__ import annotations
 
 import math
+import weakref
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 from v2imap.maps.voxel_gaussians import VoxelLevel
@@ -18,6 +21,10 @@ if TYPE_CHECKING:
     from v2imap.maps.ndt import NdtConfig
 
 __all__ = ["gauss_constants"]
+
+# a kernel call runs on at most one thread per this many chunks of source points (a parallel
+# region costs about as much CPU time to start per thread as a few chunks take)
+CHUNKS_PER_THREAD = 8
 
 
 def gauss_constants(resolution: float, outlier_ratio: float = 0.55) -> tuple[float, float]:
@@ -49,54 +56,79 @@ def _apply(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
 
 
 class _Evaluator:
-    """Score evaluations of one source cloud against one level (numba kernels)."""
+    """Score evaluations of one source cloud against one level, or against the overlapping
+    grids of one level (their mean score; counts and metrics are the first grid's, the map's
+    own), through the numba kernels."""
 
-    def __init__(self, src: np.ndarray, level: VoxelLevel, search: str, outlier_ratio: float):
+    def __init__(self, src: np.ndarray, level: VoxelLevel | Sequence[VoxelLevel], search: str,
+                 outlier_ratio: float):
         from v2imap.maps import _kernels as K
 
+        levels = [level] if isinstance(level, VoxelLevel) else list(level)
         self.K = K
         self.src = src
-        self.args = level.kernel_args(search)
-        self.res = level.resolution
-        self.radius = level.resolution if search == "RADIUS" else 0.0
-        self.d1, self.d2 = gauss_constants(level.resolution, outlier_ratio)
+        self.grids = len(levels)
+        self.grid_args = _grid_arrays(levels, search)
+        self.res = levels[0].resolution
+        self.radius = self.res if search == "RADIUS" else 0.0
+        self.d1, self.d2 = gauss_constants(self.res, outlier_ratio)
+        chunks = -(-len(src) // K.CHUNK)
+        self.max_threads = max(1, chunks // CHUNKS_PER_THREAD)
+
+    def _run(self, kernel, T: np.ndarray):
+        R = np.ascontiguousarray(T[:3, :3])
+        t = np.ascontiguousarray(T[:3, 3])
+        args = (self.src, R, t, self.res, self.radius, *self.grid_args, self.d1, self.d2)
+        if self.max_threads >= numba.config.NUMBA_NUM_THREADS:
+            return kernel(*args)
+        # a thread costs more to wake than a few chunks take: small clouds run on fewer
+        # threads (the sums are the same for any number, see _kernels)
+        n = numba.get_num_threads()
+        if n <= self.max_threads:
+            return kernel(*args)
+        numba.set_num_threads(self.max_threads)
+        try:
+            return kernel(*args)
+        finally:
+            numba.set_num_threads(n)
 
     def derivatives(self, T: np.ndarray):
-        R = np.ascontiguousarray(T[:3, :3])
-        t = np.ascontiguousarray(T[:3, 3])
-        return self.K.score_derivatives(self.src, R, t, self.res, self.radius, *self.args,
-                                        self.d1, self.d2)
+        """(score, gradient (6), Hessian (6, 6), points with a neighbour) at pose ``T``."""
+        score, g, H, nb = self._run(self.K.score_derivatives, T)
+        if self.grids > 1:
+            k = float(self.grids)
+            return score / k, g / k, H / k, nb
+        return score, g, H, nb
 
     def metrics(self, T: np.ndarray):
-        R = np.ascontiguousarray(T[:3, :3])
-        t = np.ascontiguousarray(T[:3, 3])
-        return self.K.score_metrics(self.src, R, t, self.res, self.radius, *self.args,
-                                    self.d1, self.d2)
+        """The first grid's ``score_metrics`` at pose ``T``."""
+        return self._run(self.K.score_metrics, T)
 
     def score(self, T: np.ndarray) -> float:
+        """The (mean) score at pose ``T``."""
+        if self.grids > 1:
+            return float(self.derivatives(T)[0])
         return float(self.metrics(T)[0])
 
 
-class _MeanEvaluator:
-    """The mean score of one source cloud over several evaluators (overlapping grids of one
-    level); counts and metrics are the first (the map's own grid) one's."""
+# per first grid's level: {(search, other grids' levels): (their neighbour lists, arrays)}
+_GRID_ARRAYS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
-    def __init__(self, evaluators: list[_Evaluator]):
-        self.evaluators = evaluators
-        self.res = evaluators[0].res
-        self.d1 = evaluators[0].d1
 
-    def derivatives(self, T: np.ndarray):
-        out = [e.derivatives(T) for e in self.evaluators]
-        k = float(len(out))
-        return (sum(o[0] for o in out) / k, sum(o[1] for o in out) / k,
-                sum(o[2] for o in out) / k, out[0][3])
+def _grid_arrays(levels: list[VoxelLevel], search: str) -> tuple:
+    """``_kernels.grid_arrays`` of these levels' kernel arguments, kept while their neighbour
+    lists stay the same (a level rebuilds them after any change)."""
+    lists = tuple(lvl.neighbor_lists(search) for lvl in levels)
+    per = _GRID_ARRAYS.setdefault(levels[0], {})
+    key = (search, tuple(id(lvl) for lvl in levels[1:]))
+    hit = per.get(key)
+    if hit is not None and all(a is b for a, b in zip(hit[0], lists, strict=True)):
+        return hit[1]
+    from v2imap.maps import _kernels as K
 
-    def metrics(self, T: np.ndarray):
-        return self.evaluators[0].metrics(T)
-
-    def score(self, T: np.ndarray) -> float:
-        return sum(e.score(T) for e in self.evaluators) / len(self.evaluators)
+    arrays = K.grid_arrays([lvl.kernel_args(search) for lvl in levels])
+    per[key] = (lists, arrays)
+    return arrays
 
 
 def _newton_direction(g: np.ndarray, H: np.ndarray):
@@ -144,21 +176,21 @@ def _optimise_level(ev: _Evaluator, T: np.ndarray, opts: NdtConfig, eps_t: float
     Returns (T, iterations, step_converged, failure, H) with H the score Hessian at the last
     iterate (for a converged run: before the final sub-tolerance step, i.e. within the
     epsilons of T; re-evaluating it there would change nothing but the time)."""
+    from v2imap.maps._kernels import apply_delta, newton_direction
+
     score, g, H, nb = ev.derivatives(T)
     if nb == 0:
         return T, 0, False, "no source point lies near a map voxel", H
     its = 0
     stalls = 0
     failure = ""
+    ratio = opts.degeneracy_ratio if remap else 0.0
     while its < opts.max_iterations:
-        step, lam_rel = _newton_direction(g, H)
-        if remap and lam_rel > 0:
-            step = _remap_degenerate(step, g, H, opts.degeneracy_ratio)
-        nt = float(np.linalg.norm(step[:3]))
-        nr = float(np.linalg.norm(step[3:]))
+        # _newton_direction, then _remap_degenerate where -H is positive definite
+        step, lam_rel, nt, nr = newton_direction(g, H, ratio)
         if nt < eps_t and nr < eps_r and lam_rel > -1e-3:
             # the remaining Newton step is below the tolerances: take it and stop
-            T = _apply(T, step)
+            T = apply_delta(T, step)
             its += 1
             return T, its, True, "", H
         scale = min(1.0, max_step / max(nt, 1e-300), opts.max_rotation_step / max(nr, 1e-300))
@@ -166,7 +198,7 @@ def _optimise_level(ev: _Evaluator, T: np.ndarray, opts: NdtConfig, eps_t: float
         f0 = -score
         slope = float(-g @ step)  # directional derivative of f; < 0 for a descent direction
         its += 1
-        T_try = _apply(T, step)
+        T_try = apply_delta(T, step)
         s_try, g_try, H_try, nb_try = ev.derivatives(T_try)
         # Small steps are taken as Newton proposes them: near the optimum Newton converges
         # quadratically, while the score's small jumps (points changing voxels) would make a
@@ -184,7 +216,7 @@ def _optimise_level(ev: _Evaluator, T: np.ndarray, opts: NdtConfig, eps_t: float
             denom = 2.0 * (f_try - f0 - slope * alpha)
             a_new = -slope * alpha * alpha / denom if denom > 0 else 0.5 * alpha
             alpha = min(max(a_new, 0.1 * alpha), 0.5 * alpha)
-            T_try = _apply(T, alpha * step)
+            T_try = apply_delta(T, alpha * step)
             f_try = -ev.score(T_try)
             if f_try <= f0 + 1e-4 * alpha * slope:
                 accepted = True

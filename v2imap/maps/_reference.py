@@ -10,7 +10,7 @@ import numpy as np
 
 from v2imap.maps._kernels import _BIAS, _MAX_EXPONENT, FIT_LIKELIHOOD
 
-__all__ = ["block_ids_ref", "score_derivatives_ref", "score_metrics_ref"]
+__all__ = ["block_ids_ref", "score_derivatives_ref", "score_metrics_ref", "information_ref"]
 
 
 def block_ids_ref(qijk, ijk, support):
@@ -60,7 +60,13 @@ def _skew(v):
 
 def score_derivatives_ref(src, R, t, level, offsets, radius, d1, d2):
     """Score, gradient (6), Hessian (6,6), points with neighbours: the textbook formulas of
-    NDT_NOTES §2 with the Jacobian J = [I | -[z]x] of the pose perturbation."""
+    NDT_NOTES §2 with the Jacobian J = [I | -[z]x] of the pose perturbation. ``level`` may be
+    a list of levels (overlapping grids): the sums over them, with the first one's count, as
+    :func:`~v2imap.maps._kernels.score_derivatives` on ``grid_arrays`` of them."""
+    if isinstance(level, list | tuple):
+        out = [score_derivatives_ref(src, R, t, lvl, offsets, radius, d1, d2) for lvl in level]
+        return (sum(o[0] for o in out), sum(o[1] for o in out), sum(o[2] for o in out),
+                out[0][3])
     z, q, C, ok = _neighbours(src, R, t, level, offsets, radius)
     b = np.einsum("nkij,nkj->nki", C, q)
     ex = 0.5 * d2 * np.einsum("nki,nki->nk", q, b)
@@ -96,3 +102,19 @@ def score_metrics_ref(src, R, t, level, offsets, radius, d1, d2):
     return (float(sc.sum()), float(sc.max(axis=1)[has].sum()), int(has.sum()),
             float(qq.min(axis=1)[has].sum()), float(np.einsum("ni,ni->n", z, z)[has].sum()),
             int(np.count_nonzero(sc.max(axis=1)[has] > -d1 * FIT_LIKELIHOOD)))
+
+
+def information_ref(H):
+    """:func:`~v2imap.maps._kernels.information` in numpy: (covariance, translation and
+    rotation information ratios, least-constrained direction, whether -H has a positive
+    eigenvalue)."""
+    from v2imap.maps._ndt_solver import _degeneracy
+
+    Hf = -0.5 * (H + H.T)
+    lam, V = np.linalg.eigh(Hf)
+    top = max(float(np.max(np.abs(lam))), 1e-300)
+    if not lam[-1] > 0:
+        return np.full((6, 6), np.nan), 0.0, 0.0, np.zeros(6), False
+    cov = V @ np.diag(1.0 / np.maximum(lam, 1e-9 * top)) @ V.T
+    degeneracy, rot_degeneracy, direction = _degeneracy(Hf)
+    return cov, degeneracy, rot_degeneracy, direction, True

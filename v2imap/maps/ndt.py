@@ -43,7 +43,9 @@ voxel whose mean lies within one resolution).
 Overlapping grids (``overlapping_grids``, after Biber & Strasser's four offset grids): a DIRECT7
 score jumps where a point crosses a voxel face; the final level optimises the mean score over K
 grids offset by half a voxel, whose faces lie elsewhere, so the optimum depends less on where
-one grid's faces fall. Coarse levels and the reported TP / NVTL / fitness use the first grid.
+one grid's faces fall (one kernel pass scores them all: each point is moved once and its
+Hessian terms assembled once). Coarse levels and the reported TP / NVTL / fitness use the
+first grid.
 
 Pose parameterisation (derivatives, Hessian, covariance): ``δ = (τ, ω)`` perturbs
 ``T = [R, t]`` to ``[Exp(ω) R, t + τ]``: τ is the source origin's displacement in target axes
@@ -95,9 +97,7 @@ import numpy as np
 
 from v2imap.core.errors import RegistrationError, UsageError
 from v2imap.maps._ndt_solver import (
-    _degeneracy,
     _Evaluator,
-    _MeanEvaluator,
     _optimise_level,
     _subsample,
     _Threads,
@@ -375,7 +375,7 @@ class _LevelsRun:
     iterations and the final level's convergence."""
 
     T: np.ndarray
-    ev: _Evaluator | _MeanEvaluator | None = None
+    ev: _Evaluator | None = None
     H: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
     per_level: dict[str, int] = field(default_factory=dict)
     iterations: int = 0
@@ -396,10 +396,8 @@ def _run_levels(src: np.ndarray, T0: np.ndarray, levels: list[float], lvls: list
         # coarse levels: fewer points the coarser (each point sees bigger, denser voxels)
         s = src if final else _subsample(
             src, int(opts.coarse_max_points * min(1.0, opts.coarse_points_scale / r)))
-        ev = _Evaluator(s, lvl, opts.neighbor_search, opts.outlier_ratio)
-        if final and shifted:
-            ev = _MeanEvaluator([ev] + [_Evaluator(s, sl, opts.neighbor_search, opts.outlier_ratio)
-                                        for sl in shifted])
+        ev = _Evaluator(s, [lvl, *shifted] if final else lvl, opts.neighbor_search,
+                        opts.outlier_ratio)
         run.ev = ev
         f = 1.0 if final else opts.coarse_epsilon_factor * r / opts.resolution
         max_step = opts.max_step if opts.max_step is not None else r
@@ -418,15 +416,16 @@ def _run_levels(src: np.ndarray, T0: np.ndarray, levels: list[float], lvls: list
 
 def _information(H: np.ndarray, nb: int) -> tuple[np.ndarray, float, float, np.ndarray]:
     """Covariance (6, 6), translation and rotation information ratios and the least-constrained
-    direction from the score Hessian (NaN covariance when there is no information at all)."""
-    Hf = -0.5 * (H + H.T)
-    lam, V = np.linalg.eigh(Hf)
-    top = max(float(np.max(np.abs(lam))), 1e-300)
-    if nb == 0 or not lam[-1] > 0:  # no information at all (no overlap)
+    direction from the score Hessian (NaN covariance when there is no information at all):
+    ``_kernels.information`` (its twin: ``_reference.information_ref``)."""
+    from v2imap.maps._kernels import information
+
+    if nb == 0:  # no information at all (no overlap)
         return np.full((6, 6), np.nan), 0.0, 0.0, np.zeros(6)
-    cov = V @ np.diag(1.0 / np.maximum(lam, 1e-9 * top)) @ V.T
-    degeneracy, rot_degeneracy, direction = _degeneracy(Hf)
-    return cov, degeneracy, rot_degeneracy, direction
+    cov, degeneracy, rot_degeneracy, direction, ok = information(np.ascontiguousarray(H))
+    if not ok:
+        return np.full((6, 6), np.nan), 0.0, 0.0, np.zeros(6)
+    return cov, float(degeneracy), float(rot_degeneracy), direction
 
 
 def _health_reason(opts: NdtConfig, resolution: float, T0: np.ndarray, T: np.ndarray, *,
