@@ -36,7 +36,7 @@ class Path2D:
         self.s = np.concatenate([[0.0], np.cumsum(seg)])
         d = np.diff(self.points, axis=0)
         self.heading = np.arctan2(d[:, 1], d[:, 0])
-        self.bend_speed = _bend_speeds(self.points, seg)
+        self.bend_speed = _bend_speeds(self.heading, seg)
 
     @property
     def length(self) -> float:
@@ -91,15 +91,13 @@ class Path2D:
         return self._profiles[key]
 
 
-def _bend_speeds(points: np.ndarray, seg: np.ndarray) -> np.ndarray:
+def _bend_speeds(heading: np.ndarray, seg: np.ndarray) -> np.ndarray:
     """Per vertex, the highest speed its bend allows (inf at the ends and on straight runs):
     curvature = heading change / the mean length of the two segments meeting there."""
-    out = np.full(len(points), np.inf)
-    if len(points) < 3:
+    out = np.full(len(heading) + 1, np.inf)
+    if len(heading) < 2:
         return out
-    d = np.diff(points, axis=0)
-    h = np.arctan2(d[:, 1], d[:, 0])
-    turn = np.abs((np.diff(h) + np.pi) % (2 * np.pi) - np.pi)
+    turn = np.abs((np.diff(heading) + np.pi) % (2 * np.pi) - np.pi)
     kappa = turn / np.maximum(0.5 * (seg[:-1] + seg[1:]), 1e-9)
     with np.errstate(divide="ignore"):
         out[1:-1] = np.where(kappa > 1e-9, np.sqrt(LATERAL_ACCEL / np.maximum(kappa, 1e-12)), np.inf)
