@@ -35,7 +35,7 @@ from v2imap.core.errors import UsageError
 from v2imap.core.geometry import invert_T, transform_points
 from v2imap.detect.background_config import DEFAULT_CONFIG, BackgroundConfig
 from v2imap.detect.background_model import BackgroundModel
-from v2imap.detect.boxfit import VEHICLES, static_vehicle
+from v2imap.detect.boxfit import VEHICLES, inside_box, static_vehicle
 from v2imap.detect.cluster_boxes import cluster_boxes
 from v2imap.detect.free_space import FreeSpace, opaque_body
 from v2imap.detect.sparse import align_sparse_boxes, drop_static_duplicates, refit_sparse
@@ -178,11 +178,7 @@ def _roofed(box: Box3D, points: np.ndarray, gap: float, min_points: int = 3) -> 
     near = (points[:, 2] > top + 0.15) & (points[:, 2] <= top + gap)
     if np.count_nonzero(near) < min_points:
         return False
-    q = points[near, :2] - box.center_xyz[:2]
-    c, s = np.cos(box.yaw), np.sin(box.yaw)
-    u, v = c * q[:, 0] + s * q[:, 1], -s * q[:, 0] + c * q[:, 1]
-    inside = (np.abs(u) <= box.size_lwh[0] / 2 - 0.1) & (np.abs(v) <= box.size_lwh[1] / 2 - 0.1)
-    return int(np.count_nonzero(inside)) >= min_points
+    return int(np.count_nonzero(inside_box(box, points[near, :2], -0.1))) >= min_points
 
 
 def _scored_boxes(found: list[tuple[Box3D, bool]], options: BackgroundConfig,
