@@ -12,7 +12,8 @@ import pytest
 
 from v2imap.cli.localize import parse_region
 from v2imap.core.errors import InputError, UsageError
-from v2imap.core.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg
+from v2imap.core.geometry import T_from_xyzrpy, exp_se3, invert_T, log_se3, rotation_angle_deg
+from v2imap.core.pointcloud import deskew, voxel_centroids
 from v2imap.core.scan import Scan
 from v2imap.maps.localization import (
     LocalizationMap,
@@ -27,6 +28,8 @@ from v2imap.maps.localization import (
     prepare_scan,
 )
 from v2imap.maps.localization import _kernels as K
+from v2imap.maps.localization._geometry import exp_pose, log_pose, nms, nms_reference
+from v2imap.maps.localization.prepared_scan import scan_crop
 from v2imap.sim import VLP16, simulate_scan
 from v2imap.sim.worlds import simulated_world
 
@@ -68,6 +71,65 @@ def test_kernels_match_numpy_twins():
     pts2 = np.array([[20.5, 10.5], [5.5, 25.5]]) * 0.5 - 3.0      # cell centres, shifted by -3
     s = K.pose_scores(f, np.zeros(2), 0.5, pts2, np.array([[3.0, 3.0, 0.0], [3.2, 3.0, 0.0], [0, 0, 0]]))
     assert s[0] == pytest.approx(1.0) and s[1] == pytest.approx(1.0) and s[2] == 0.0
+
+
+def test_subgrid_scores_are_pose_scores_bit_for_bit():
+    rng = np.random.default_rng(3)
+    field = rng.random((70, 90)).astype(np.float32)
+    origin = np.array([-12.0, -6.0])
+    pts = rng.uniform(-9, 9, (60, 2))
+    seeds = np.column_stack([rng.uniform(-4, 30, (17, 2)), rng.uniform(-np.pi, np.pi, 17)])
+    dxy, dyaw = np.linspace(-0.75, 0.75, 5), np.linspace(-0.1, 0.1, 5)
+    off = K.subgrid_offsets(dxy, dyaw)
+    poses = (seeds[:, None, :] + off[None, :, :]).reshape(-1, 3)
+    ref = K.pose_scores(field, origin, 0.5, pts, poses).reshape(len(seeds), -1)
+    got = K.subgrid_scores(field, origin, 0.5, pts, seeds, dxy, dyaw)
+    assert got.shape == (17, 125) and np.array_equal(got, ref)
+    np.testing.assert_allclose(got, K.subgrid_scores_numpy(field, origin, 0.5, pts, seeds, dxy, dyaw),
+                               rtol=1e-5, atol=1e-6)
+    assert K.subgrid_scores(field, origin, 0.5, pts, seeds[:0], dxy, dyaw).shape == (0, 125)
+
+
+def test_crop_deskew_matches_numpy_twin(world):
+    scan = world["scans"][12]
+    pts, t = scan.points_xyz, scan.fields["time_offset_ns"]
+    keep = scan_crop(pts, LocalizeConfig()).keep
+    for twist in ([8.0, 0.3, 0.0, 0.0, 0.0, 0.25], [5.0, -1.0, 0.2, 0.01, -0.02, 0.4],
+                  [3.0, 0.0, 0.0, 0.0, 0.0, 0.0]):
+        a = K.crop_deskew(pts, keep, t, np.array(twist))
+        b = K.crop_deskew_numpy(pts, keep, t, np.array(twist))
+        assert a.shape == (int(keep.sum()), 3)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="time offsets"):
+        K.crop_deskew(pts, keep, t[:-1], np.zeros(6))
+    # the prepared scan: deskewed with the kernel, downsampled like voxel_centroids
+    v = np.array([8.0, 0.3, 0.0, 0.0, 0.0, 0.25])
+    prep = prepare_scan(pts, LocalizeConfig(), time_offset_ns=t, velocity=v)
+    ref = deskew(pts[keep], t[keep], v)
+    np.testing.assert_allclose(prep.cropped_xyz, ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(prep.points_xyz, voxel_centroids(ref, 0.5)[0], rtol=0, atol=1e-9)
+
+
+def test_pose_log_exp_match_core_geometry():
+    rng = np.random.default_rng(5)
+    for scale in (0.0, 1e-6, 1e-3, 0.05, 1.0, 3.0):
+        for _ in range(40):
+            xi = np.concatenate([rng.normal(size=3), rng.normal(size=3) * scale])
+            T = exp_se3(xi) @ exp_se3(np.concatenate([rng.normal(size=3), rng.normal(size=3) * scale]))
+            np.testing.assert_allclose(log_pose(T), log_se3(T), rtol=0, atol=1e-13)
+            np.testing.assert_allclose(exp_pose(xi), exp_se3(xi), rtol=0, atol=1e-13)
+    # the half-turn branch of the quaternion (w = 0)
+    T = exp_se3(np.array([1.0, 2.0, 3.0, 0.0, 0.0, math.pi]))
+    assert abs(abs(log_pose(T)[5]) - math.pi) < 1e-12
+
+
+def test_nms_matches_seed_by_seed_reference():
+    rng = np.random.default_rng(7)
+    for k in (0, 1, 5, 60, 400):
+        xy = np.round(rng.uniform(-10, 10, (k, 2)), 1)     # ties and exact threshold distances
+        seeds = np.column_stack([xy, rng.uniform(-np.pi, np.pi, k)])
+        for dist, dyaw, keep in ((1.5, 0.2, 200), (3.0, 0.5, 20), (0.5, 0.05, 1)):
+            assert np.array_equal(nms(seeds, dist, dyaw, keep), nms_reference(seeds, dist, dyaw, keep))
 
 
 # ---------------------------------------------------------------------------- bad input

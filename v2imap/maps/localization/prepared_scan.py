@@ -9,7 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from v2imap.core.geometry import make_T
-from v2imap.core.pointcloud import deskew, voxel_centroids
+from v2imap.core.pointcloud import voxel_centroids
+from v2imap.maps import voxel_filter
+from v2imap.maps.localization._kernels import crop_deskew
 from v2imap.maps.localization.config import LocalizeConfig
 from v2imap.maps.localization.ground import scan_level
 from v2imap.maps.range_crop import RangeCrop, range_crop
@@ -86,10 +88,11 @@ def prepare_scan(points_xyz: np.ndarray, config: LocalizeConfig,
     pts = np.asarray(points_xyz, float).reshape(-1, 3)
     n_raw = len(pts)
     keep = scan_crop(pts, config).keep
-    pts = pts[keep]
-    if o.deskew and time_offset_ns is not None and velocity is not None and len(pts):
-        pts = deskew(pts, np.asarray(time_offset_ns)[keep], velocity)
-    ds = voxel_centroids(pts, o.voxel)[0] if len(pts) else pts
+    if o.deskew and time_offset_ns is not None and velocity is not None:
+        pts = crop_deskew(pts, keep, time_offset_ns, velocity)   # one pass over the sweep
+    else:
+        pts = pts[keep]
+    ds = voxel_filter.voxel_centroids(pts, o.voxel) if len(pts) else pts
     return PreparedScan(ds, n_raw, pts, config, int(rng.integers(0, 2**31)))
 
 

@@ -120,12 +120,10 @@ class PoseSearch:
         for lvl, keep in zip(m.levels[1:], keeps, strict=True):
             dx = np.linspace(-half_xy, half_xy, 5)
             dyaw = np.linspace(-half_yaw, half_yaw, 5)
-            off = np.stack(np.meshgrid(dx, dx, dyaw, indexing="ij"), axis=-1).reshape(-1, 3)
-            poses = (seeds[:, None, :] + off[None, :, :]).reshape(-1, 3)
-            sc = K.pose_scores(lvl.field, lvl.origin_xy, lvl.cell, prep.bev_xy, poses)
-            sc = sc.reshape(len(seeds), -1)
+            off = K.subgrid_offsets(dx, dyaw)
+            sc = K.subgrid_scores(lvl.field, lvl.origin_xy, lvl.cell, prep.bev_xy, seeds, dx, dyaw)
             best = np.argmax(sc, axis=1)
-            seeds = poses.reshape(len(seeds), -1, 3)[np.arange(len(seeds)), best]
+            seeds = seeds + off[best]
             order = np.argsort(-sc[np.arange(len(seeds)), best])
             seeds = nms(seeds[order], max(0.5, half_xy), max(math.radians(2.0), half_yaw), int(keep))
             half_xy, half_yaw = half_xy / 2, half_yaw / 2
