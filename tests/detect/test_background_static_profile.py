@@ -57,3 +57,14 @@ def test_a_static_skip_is_background_and_a_parked_car_is_kept():
     # a moving cluster carries no profile: the test is for map points only
     assert "cabin_profile" not in box_from_cluster(_surface(4.4, lambda x: 1.5), 0.0, sensor_xy,
                                                    opts).extra
+
+
+def test_the_profile_judges_only_clusters_seen_over_the_profile_length():
+    opts = BackgroundConfig(free_space=FreeSpaceConfig(enabled=False))
+    sensor_xy = np.zeros(2)
+    skip = box_from_cluster(_surface(4.4, lambda x: 1.5), 0.0, sensor_xy, opts, parked=True)
+    short = box_from_cluster(_surface(2.0, lambda x: 1.5), 0.0, sensor_xy, opts, parked=True)
+    args = (opts.static.min_visible, 0.3, opts.static.max_roof_share, 3.0)
+    assert not static_vehicle(skip, *args)          # seen over 4.4 m: flat end to end
+    assert static_vehicle(short, *args)             # 2 m seen: a car's end could be hidden
+    assert not static_vehicle(short, *args[:3])     # without the length rule it is judged

@@ -189,7 +189,7 @@ def _scored_boxes(found: list[tuple[Box3D, bool]], options: BackgroundConfig,
     for box, static in found:
         box.extra.pop("_cluster", None)
         if static and not static_vehicle(box, options.static.min_visible, options.static.min_step,
-                                         options.static.max_roof_share):
+                                         options.static.max_roof_share, options.static.profile_length):
             continue  # static poles, bushes, kiosks, skips: only a vehicle's body is trusted
         if static and not opaque_body(box, free, options.static.max_free):
             continue  # the scan saw through it: a shelter, a rack, a bush smaller than its box

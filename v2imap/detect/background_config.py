@@ -159,6 +159,9 @@ class StaticVehicleConfig:
                                      # Off by default (0: extents alone): it removes flat-topped
                                      # furniture, but parked cars seen from straight above or
                                      # end-on show no profile and are lost with it
+    profile_length: float = 0.0      # ... the profile judged only on clusters seen over at
+                                     # least this length (m); shorter ones (end-on, half hidden)
+                                     # are kept
     max_free: float = 0.2            # > 0: ... and a body the scan did not see through: at
                                      # most this share of the completed box's interior seen free
                                      # (ground hit inside it, rays passing through it at 35 % and

@@ -324,12 +324,14 @@ def _best_completion(cands: list[tuple], free: FreeSpace | None, ground_z: float
 
 
 def static_vehicle(box: Box3D, min_visible: float = 1.5, min_step: float = 0.0,
-                   max_roof_share: float = 1.0) -> bool:
+                   max_roof_share: float = 1.0, profile_length: float = 0.0) -> bool:
     """A cluster of map points reported as a parked vehicle: car, van or truck, with visible
     extents no larger than the class allows and, with ``min_step`` > 0, the body of a vehicle
     along its length (:func:`cabin_profile`: the top spans at most ``max_roof_share`` of the
-    seen length and an end lies ``min_step`` or more below it). Skips, kiosks, containers,
-    bus shelters and bushes have a vehicle's extents but a flat or round top."""
+    seen length and an end lies ``min_step`` or more below it), judged only on clusters seen
+    over at least ``profile_length`` (a vehicle seen end-on or half hidden shows no profile
+    and is kept). Skips, kiosks, containers, bus shelters and bushes have a vehicle's extents
+    but a flat or round top."""
     if box.label not in ("Car", "Van", "Truck"):
         return False
     if box.label == "Truck" and box.size_lwh[2] > 4.0:
@@ -338,7 +340,7 @@ def static_vehicle(box: Box3D, min_visible: float = 1.5, min_step: float = 0.0,
     lmax, wmax = MAX_VISIBLE[box.label]
     if not (min_visible <= length <= lmax and width <= wmax):
         return False
-    if min_step > 0 and "cabin_profile" in box.extra:
+    if min_step > 0 and "cabin_profile" in box.extra and length >= profile_length:
         step, roof_share = box.extra["cabin_profile"]
         return step >= min_step and roof_share <= max_roof_share
     return True
