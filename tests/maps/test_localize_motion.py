@@ -54,3 +54,14 @@ def test_scattered_fixes_widen_the_consistency_covariance():
     assert np.all(r > 0.02)
     smooth.accept(T_from_xyzrpy(0, 0, 0, 0, 0, 0), 100 * DT_NS, None, update_velocity=False)
     assert np.all(smooth.consistency_cov() == 0.0)                  # a restart forgets it
+
+
+def test_a_trial_fix_leaves_the_belief_unchanged():
+    m = MotionModel(TrackingConfig())
+    _drive(m, 8.0 * np.arange(8) * 0.1, noise=0.002, seed=3)
+    before = (m.velocity.copy(), m.acceleration.copy(), len(m.history), len(m.innovations), m.T_last.copy())
+    t = m.trial()
+    t.accept(T_from_xyzrpy(9.0, 0.5, 0, 0, 0, 0.1), 8 * DT_NS, None, update_velocity=True)
+    assert not np.allclose(t.velocity, before[0])
+    assert np.array_equal(m.velocity, before[0]) and np.array_equal(m.acceleration, before[1])
+    assert (len(m.history), len(m.innovations)) == before[2:4] and np.array_equal(m.T_last, before[4])

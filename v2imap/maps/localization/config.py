@@ -167,6 +167,11 @@ class TrackingConfig:
     # 2-4 m/s^2, and a window's mean velocity lags the current one by a * window / 2 (0.75 m/s
     # at 3 m/s^2), which the deskew of the next sweep turns into centimetres of skew
     acceleration: bool = True
+    # deskew a tracked sweep again with the velocity its own fix implies when that moves the
+    # sweep's last point by more than this against the velocity it was deskewed with (the
+    # prediction lags a turn's wind-in and hard braking); 0 and 0: never
+    redeskew_m: float = 0.01
+    redeskew_deg: float = 0.1
     max_bridge_s: float = 3.0             # longer gaps: state lost, local search when back
     process_noise_m_per_s: float = 0.5    # covariance growth while bridging
     process_noise_deg_per_s: float = 2.0

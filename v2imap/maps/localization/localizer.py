@@ -160,6 +160,7 @@ class Localizer:
         velocity = self.motion.velocity_at(scan.stamp_ns) if self.initialized else None
         prep = prepare_scan(scan.points_xyz, self.config, self.rng,
                             time_offset_ns=scan.fields.get("time_offset_ns"), velocity=velocity)
+        self._deskewed = (scan, velocity)
         return None if len(prep.points_xyz) < o.min_points // 4 else prep
 
     # -- states -----------------------------------------------------------------------------
@@ -252,6 +253,8 @@ class Localizer:
             T = self.matcher.refine(prep.points_xyz, res.T_target_source)
             if settled:
                 T = self._smooth_attitude(T_pred, T)
+                if not was_lost and not on_probation:
+                    T, res = self._deskew_again(prep, T, T_pred, stamp, res)
             self._accept(T, stamp, res, update_velocity=not was_lost)
             fr = self._result(idx, stamp, T, "recovered" if was_lost else "tracking", "ndt", "",
                               res, T_pred)
@@ -259,6 +262,34 @@ class Localizer:
                 self.startup.frames.append(fr)
             return fr
         return self._recover(idx, stamp, prep, res, T_pred, reasons, since, settled)
+
+    def _deskew_again(self, prep: PreparedScan, T: np.ndarray, T_pred: np.ndarray, stamp: int,
+                      res) -> tuple[np.ndarray, object]:
+        """The sweep deskewed again with the velocity its own fix implies, where that moves the
+        sweep's last point by more than ``tracking.redeskew_m`` / ``redeskew_deg`` against the
+        velocity it was deskewed with, and aligned again from the fix (kept if it passes the
+        gates). In a turn's wind-in or under hard braking the predicted velocity lags the true
+        one; the fix of the sweep itself is the better estimate."""
+        o = self.config.tracking
+        scan, used = getattr(self, "_deskewed", (None, None))
+        offs = None if scan is None else scan.fields.get("time_offset_ns")
+        if (used is None or offs is None or len(offs) == 0 or not self.config.scan.deskew
+                or (o.redeskew_m <= 0 and o.redeskew_deg <= 0)):
+            return T, res
+        trial = self.motion.trial()
+        trial.accept(T, stamp, None, update_velocity=True)
+        new = trial.velocity_at(stamp)
+        sweep = float(np.max(offs)) * 1e-9
+        d = (new - used) * sweep
+        if not (np.linalg.norm(d[:3]) > o.redeskew_m > 0 or np.degrees(abs(d[5])) > o.redeskew_deg > 0):
+            return T, res
+        again = prepare_scan(scan.points_xyz, self.config, np.random.default_rng(prep.seed),
+                             time_offset_ns=offs, velocity=new)
+        res2 = self.matcher.align(again.points_xyz, T, search=False)
+        if self.gates.check(res2, T_pred, stamp, self.motion, check_jump=True):
+            return T, res
+        T2 = self._smooth_attitude(T_pred, self.matcher.refine(again.points_xyz, res2.T_target_source))
+        return T2, res2
 
     def _recover(self, idx: int, stamp: int, prep: PreparedScan, res, T_pred: np.ndarray,
                  reasons: list[str], since: float, settled: bool) -> FrameResult:

@@ -4,6 +4,7 @@ prediction for the next stamp and the pose covariance that grows while frames ar
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -60,6 +61,14 @@ class MotionModel:
         if self.velocity is None:
             return self.T_last.copy()
         return self.T_last @ exp_pose(self.velocity * dt + 0.5 * self.acceleration * dt * dt)
+
+    def trial(self) -> MotionModel:
+        """A copy to try a fix on without changing this belief."""
+        t = copy.copy(self)
+        t.history, t.innovations = list(self.history), list(self.innovations)
+        t.velocity = None if self.velocity is None else self.velocity.copy()
+        t.acceleration, t.cov = self.acceleration.copy(), self.cov.copy()
+        return t
 
     def consistency_cov(self) -> np.ndarray:
         """(6,6) diagonal covariance of the fixes against their predictions over the window,
