@@ -12,9 +12,14 @@ designed on where the false boxes of ``tjunction`` seeds 2000–2003 came from (
 and checked on ``fourway`` seeds 5, 10, 20. The localizer's confirmation of a global start
 (the vehicle's own odometry against the map track, and the place searched again metres later)
 was designed on the wrong starts of ``plaza`` seeds 2003, 2005, 2007 among ``tjunction`` and
-``plaza`` seeds 2000–2009 (``LOCALIZE_DIAGNOSIS``). ``skewed`` and ``boulevard`` were never
-used for tuning (``plaza`` only for the start confirmation), and the seeds used here (1000,
-1001) were never looked at while designing, for ``fourway`` and ``tjunction`` too. A change is
+``plaza`` seeds 2000–2009 (``LOCALIZE_DIAGNOSIS``). The localizer's motion model (constant
+acceleration, the sweep deskewed again, the covariance widened by the fixes' scatter) and the
+detector's open space over a static box's roof were designed on ``tjunction`` seed 1000
+(``SEED_1000_DIAGNOSIS``: its turn and its building's set-back ground floor), which is
+therefore no longer held out for them; seeds 1002 and 1003 were never looked at.
+``skewed`` and ``boulevard`` were never used for tuning (``plaza`` only for the start
+confirmation), and otherwise the seeds used here (1000, 1001) were never looked at while
+designing, for ``fourway`` and ``tjunction`` too. A change is
 kept only if it does not make an untuned family worse (false boxes, moving-car IoU, hidden
 recall, AP) nor ``fourway``.
 
@@ -54,6 +59,8 @@ BANDS = ((0.0, 20.0), (20.0, 40.0), (40.0, 60.0))
 DIAGNOSIS = {"tjunction": (2000, 2003)}
 #: ... and the seeds the localizer's start confirmation was designed on (never 1000, 1001)
 LOCALIZE_DIAGNOSIS = {"tjunction": (2000, 2009), "plaza": (2000, 2009)}
+#: ... and the seed the motion model and the roof test were designed on
+SEED_1000_DIAGNOSIS = {"tjunction": (1000, 1000)}
 VEHICLES = ("Car", "Van", "Truck")
 RS_TOPIC, V_TOPIC = "/roadside/lidar/points", "/vehicle/lidar/points"
 
@@ -317,7 +324,7 @@ def main(argv: list[str] | None = None) -> tuple[dict, str]:
     diag = "; ".join(f"{w} seeds {a}-{b}" for w, (a, b) in DIAGNOSIS.items())
     loc_diag = "; ".join(f"{w} seeds {a}-{b}" for w, (a, b) in LOCALIZE_DIAGNOSIS.items())
     print(f"tuned on: world {TUNING['world']}, seeds {lo}-{hi} (false-box diagnosis: {diag}; localize "
-          f"start diagnosis: {loc_diag}); measured "
+          f"start diagnosis: {loc_diag}; motion model and roof test: tjunction seed 1000); measured "
           f"here (held out): worlds {', '.join(args.worlds)}, seeds {', '.join(map(str, args.seeds))}, "
           f"{args.frames} frames each" + (f" (seeds {tuned} of {TUNING['world']} are tuning seeds)" if tuned else ""))
     per_world: dict[str, dict] = {}
@@ -347,11 +354,16 @@ def main(argv: list[str] | None = None) -> tuple[dict, str]:
 
     diag_md = ", ".join(f"`{w}` seeds {a}–{b}" for w, (a, b) in DIAGNOSIS.items())
     loc_md = ", ".join(f"`{w}` seeds {a}–{b}" for w, (a, b) in LOCALIZE_DIAGNOSIS.items())
+    mot_md = ", ".join(f"`{w}` seed {a}" for w, (a, _) in SEED_1000_DIAGNOSIS.items())
     md = (f"Tuned on world `{TUNING['world']}` seeds {lo}–{hi}; the static-object evidence was designed on "
           f"the false boxes of {diag_md}; the localizer's confirmation of a global start on the wrong "
-          f"starts among {loc_md}. Every figure below is on held-out seeds "
-          f"{', '.join(map(str, args.seeds))} ({args.frames} frames each); `skewed` and `boulevard` were "
-          f"never used for tuning, `plaza` only for the start confirmation.\n\n"
+          f"starts among {loc_md}; the localizer's motion model and the detector's roof test on "
+          f"{mot_md}. Every figure below is on held-out seeds "
+          f"{', '.join(map(str, args.seeds))} ({args.frames} frames each)"
+          + (f", except {mot_md} for those two" if any(SEED_1000_DIAGNOSIS.get(w, (-1, -1))[0] in args.seeds
+                                                       for w in args.worlds) else "")
+          + "; `skewed` and `boulevard` were never used for tuning, `plaza` only for the start "
+          "confirmation.\n\n"
           + table(["world", "seed", "mount", "RSU height m", "pitch °", "roadside LiDAR", "vehicle LiDAR",
                    "ego start m"], draws)
           + "\n\n" + columns_table(per_world))
