@@ -12,7 +12,7 @@ import pytest
 
 from v2imap.cli.localize import parse_region
 from v2imap.core.errors import InputError, UsageError
-from v2imap.core.geometry import T_from_xyzrpy, exp_se3, invert_T, log_se3, rotation_angle_deg
+from v2imap.core.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg
 from v2imap.core.pointcloud import deskew, voxel_centroids
 from v2imap.core.scan import Scan
 from v2imap.maps.localization import (
@@ -28,7 +28,7 @@ from v2imap.maps.localization import (
     prepare_scan,
 )
 from v2imap.maps.localization import _kernels as K
-from v2imap.maps.localization._geometry import exp_pose, log_pose, nms, nms_reference
+from v2imap.maps.localization._geometry import nms, nms_reference
 from v2imap.maps.localization.prepared_scan import scan_crop
 from v2imap.sim import VLP16, simulate_scan
 from v2imap.sim.worlds import simulated_world
@@ -108,19 +108,6 @@ def test_crop_deskew_matches_numpy_twin(world):
     ref = deskew(pts[keep], t[keep], v)
     np.testing.assert_allclose(prep.cropped_xyz, ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(prep.points_xyz, voxel_centroids(ref, 0.5)[0], rtol=0, atol=1e-9)
-
-
-def test_pose_log_exp_match_core_geometry():
-    rng = np.random.default_rng(5)
-    for scale in (0.0, 1e-6, 1e-3, 0.05, 1.0, 3.0):
-        for _ in range(40):
-            xi = np.concatenate([rng.normal(size=3), rng.normal(size=3) * scale])
-            T = exp_se3(xi) @ exp_se3(np.concatenate([rng.normal(size=3), rng.normal(size=3) * scale]))
-            np.testing.assert_allclose(log_pose(T), log_se3(T), rtol=0, atol=1e-13)
-            np.testing.assert_allclose(exp_pose(xi), exp_se3(xi), rtol=0, atol=1e-13)
-    # the half-turn branch of the quaternion (w = 0)
-    T = exp_se3(np.array([1.0, 2.0, 3.0, 0.0, 0.0, math.pi]))
-    assert abs(abs(log_pose(T)[5]) - math.pi) < 1e-12
 
 
 def test_nms_matches_seed_by_seed_reference():

@@ -3,6 +3,8 @@ from the lidar frame into the map frame. Angles are radians unless a name says `
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # scipy.spatial.transform is imported inside the functions that convert rotations: importing
@@ -98,18 +100,58 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
     """Transform from a 6-vector ``[tx, ty, tz, rx, ry, rz]`` (translation, rotation vector).
 
     Translation is applied directly (not through the SE(3) left Jacobian), which matches how
-    the NDT parameterisation and most pose perturbations in this package are defined."""
-    from scipy.spatial.transform import Rotation
-
-    xi = np.asarray(xi, dtype=float)
-    return make_T(Rotation.from_rotvec(xi[3:6]).as_matrix(), xi[:3])
+    the NDT parameterisation and most pose perturbations in this package are defined. The
+    rotation is scipy's ``Rotation.from_rotvec(...).as_matrix()``, the same operations on
+    Python floats (a localizer calls it several times per frame; scipy's array dispatch costs
+    more than the arithmetic)."""
+    tx, ty, tz, rx, ry, rz_ = (float(v) for v in np.asarray(xi, dtype=np.float64).reshape(6))
+    angle = math.sqrt(rx * rx + ry * ry + rz_ * rz_)
+    if angle <= 1e-3:
+        a2 = angle * angle
+        scale = 0.5 - a2 / 48 + a2 * a2 / 3840
+    else:
+        scale = math.sin(angle / 2) / angle
+    x, y, z, w = rx * scale, ry * scale, rz_ * scale, math.cos(angle / 2)
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return np.array([[x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw), tx],
+                     [2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw), ty],
+                     [2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2, tz],
+                     [0.0, 0.0, 0.0, 1.0]])
 
 
 def log_se3(T: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`exp_se3`."""
-    from scipy.spatial.transform import Rotation
+    """Inverse of :func:`exp_se3`: translation and rotation vector (scipy's
+    ``Rotation.from_matrix(...).as_rotvec()`` on Python floats)."""
+    m = np.asarray(T, dtype=np.float64)[:4, :4].tolist()
+    return np.array([m[0][3], m[1][3], m[2][3], *_rotvec(m)])
 
-    return np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_rotvec()])
+
+def _rotvec(m: list[list[float]]) -> tuple[float, float, float]:
+    """Rotation vector of an orthonormal 3x3 (nested lists): scipy's ``Rotation.from_matrix``
+    (Shepperd's quaternion) and ``as_rotvec``, the same operations on Python floats."""
+    tr = m[0][0] + m[1][1] + m[2][2]
+    decision = (m[0][0], m[1][1], m[2][2], tr)
+    choice = max(range(4), key=decision.__getitem__)
+    if choice == 0:
+        q = [1 - tr + 2 * m[0][0], m[1][0] + m[0][1], m[2][0] + m[0][2], m[2][1] - m[1][2]]
+    elif choice == 1:
+        q = [m[1][0] + m[0][1], 1 - tr + 2 * m[1][1], m[2][1] + m[1][2], m[0][2] - m[2][0]]
+    elif choice == 2:
+        q = [m[2][0] + m[0][2], m[2][1] + m[1][2], 1 - tr + 2 * m[2][2], m[1][0] - m[0][1]]
+    else:
+        q = [m[2][1] - m[1][2], m[0][2] - m[2][0], m[1][0] - m[0][1], 1 + tr]
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    x, y, z, w = q[0] / n, q[1] / n, q[2] / n, q[3] / n
+    if w < 0 or (w == 0 and (x < 0 or (x == 0 and (y < 0 or (y == 0 and z < 0))))):
+        x, y, z, w = -x, -y, -z, -w
+    angle = 2 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
+    if angle <= 1e-3:
+        a2 = angle * angle
+        scale = 2 + a2 / 12 + 7 * a2 * a2 / 2880
+    else:
+        scale = angle / math.sin(angle / 2.0)
+    return scale * x, scale * y, scale * z
 
 
 def interpolate_T(T_a: np.ndarray, T_b: np.ndarray, fraction: float) -> np.ndarray:

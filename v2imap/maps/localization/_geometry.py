@@ -10,68 +10,13 @@ import numpy as np
 from v2imap.core.geometry import invert_T, rotation_angle_deg
 from v2imap.core.pointcloud import fit_plane
 
-__all__ = ["rz", "level_rotation", "close", "std_xyz", "nms", "nms_reference", "ransac_plane",
-           "log_pose", "exp_pose"]
+__all__ = ["rz", "level_rotation", "close", "std_xyz", "nms", "nms_reference", "ransac_plane"]
 
 
 def rz(yaw: float) -> np.ndarray:
     """Rotation (3,3) about z by ``yaw`` (rad)."""
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rotvec(m: list[list[float]]) -> tuple[float, float, float]:
-    """Rotation vector of an orthonormal 3x3 (nested lists): scipy's ``Rotation.from_matrix``
-    (Shepperd's quaternion) and ``as_rotvec``, the same operations on Python floats."""
-    tr = m[0][0] + m[1][1] + m[2][2]
-    decision = (m[0][0], m[1][1], m[2][2], tr)
-    choice = max(range(4), key=decision.__getitem__)
-    if choice == 0:
-        q = [1 - tr + 2 * m[0][0], m[1][0] + m[0][1], m[2][0] + m[0][2], m[2][1] - m[1][2]]
-    elif choice == 1:
-        q = [m[1][0] + m[0][1], 1 - tr + 2 * m[1][1], m[2][1] + m[1][2], m[0][2] - m[2][0]]
-    elif choice == 2:
-        q = [m[2][0] + m[0][2], m[2][1] + m[1][2], 1 - tr + 2 * m[2][2], m[1][0] - m[0][1]]
-    else:
-        q = [m[2][1] - m[1][2], m[0][2] - m[2][0], m[1][0] - m[0][1], 1 + tr]
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    x, y, z, w = q[0] / n, q[1] / n, q[2] / n, q[3] / n
-    if w < 0 or (w == 0 and (x < 0 or (x == 0 and (y < 0 or (y == 0 and z < 0))))):
-        x, y, z, w = -x, -y, -z, -w
-    angle = 2 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
-    if angle <= 1e-3:
-        a2 = angle * angle
-        scale = 2 + a2 / 12 + 7 * a2 * a2 / 2880
-    else:
-        scale = angle / math.sin(angle / 2.0)
-    return scale * x, scale * y, scale * z
-
-
-def log_pose(T: np.ndarray) -> np.ndarray:
-    """:func:`v2imap.core.geometry.log_se3` of one rigid transform (4,4) whose rotation is
-    orthonormal to rounding, without the cost of scipy's array dispatch (the localizer calls
-    it several times per frame); it agrees with it to rounding."""
-    m = np.asarray(T, dtype=np.float64)[:4, :4].tolist()
-    return np.array([m[0][3], m[1][3], m[2][3], *_rotvec(m)])
-
-
-def exp_pose(xi: np.ndarray) -> np.ndarray:
-    """:func:`v2imap.core.geometry.exp_se3` of one 6-vector ``[tx, ty, tz, rx, ry, rz]``
-    (scipy's ``from_rotvec`` and ``as_matrix`` on Python floats; agrees with it to rounding)."""
-    tx, ty, tz, rx, ry, rz_ = (float(v) for v in np.asarray(xi, dtype=np.float64).reshape(6))
-    angle = math.sqrt(rx * rx + ry * ry + rz_ * rz_)
-    if angle <= 1e-3:
-        a2 = angle * angle
-        scale = 0.5 - a2 / 48 + a2 * a2 / 3840
-    else:
-        scale = math.sin(angle / 2) / angle
-    x, y, z, w = rx * scale, ry * scale, rz_ * scale, math.cos(angle / 2)
-    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
-    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
-    return np.array([[x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw), tx],
-                     [2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw), ty],
-                     [2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2, tz],
-                     [0.0, 0.0, 0.0, 1.0]])
 
 
 def level_rotation(normal: np.ndarray) -> np.ndarray:

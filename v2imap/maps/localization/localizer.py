@@ -25,10 +25,10 @@ from collections.abc import Callable, Iterable, Iterator
 import numpy as np
 
 from v2imap.core.errors import InputError, UsageError
-from v2imap.core.geometry import invert_T
+from v2imap.core.geometry import exp_se3, invert_T, log_se3
 from v2imap.core.scan import Scan
 from v2imap.core.trajectory import Trajectory
-from v2imap.maps.localization._geometry import close, exp_pose, log_pose
+from v2imap.maps.localization._geometry import close
 from v2imap.maps.localization.config import LocalizeConfig
 from v2imap.maps.localization.gates import HealthGates
 from v2imap.maps.localization.localization_map import LocalizationMap
@@ -183,9 +183,9 @@ class Localizer:
         gain = self.config.tracking.attitude_gain
         if gain >= 1.0:
             return T
-        d = log_pose(invert_T(T_pred) @ T)
+        d = log_se3(invert_T(T_pred) @ T)
         d[3:5] *= gain
-        return T_pred @ exp_pose(d)
+        return T_pred @ exp_se3(d)
 
     def _bridge(self, idx: int, stamp: int, why: str) -> FrameResult:
         T = self.motion.predict(stamp)

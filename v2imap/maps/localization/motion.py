@@ -9,9 +9,8 @@ import math
 
 import numpy as np
 
-from v2imap.core.geometry import invert_T, make_T
+from v2imap.core.geometry import exp_se3, invert_T, log_se3, make_T
 from v2imap.core.trajectory import Trajectory
-from v2imap.maps.localization._geometry import exp_pose, log_pose
 from v2imap.maps.localization.config import TrackingConfig
 
 __all__ = ["MotionModel"]
@@ -60,7 +59,7 @@ class MotionModel:
             return self.T_last @ invert_T(A) @ B
         if self.velocity is None:
             return self.T_last.copy()
-        return self.T_last @ exp_pose(self.velocity * dt + 0.5 * self.acceleration * dt * dt)
+        return self.T_last @ exp_se3(self.velocity * dt + 0.5 * self.acceleration * dt * dt)
 
     def trial(self) -> MotionModel:
         """A copy to try a fix on without changing this belief."""
@@ -104,7 +103,7 @@ class MotionModel:
             self.innovations = []
         elif self.velocity is not None and self.T_last is not None:
             P = self.predict(stamp_ns)
-            w = log_pose(make_T(T[:3, :3] @ P[:3, :3].T))[3:]
+            w = log_se3(make_T(T[:3, :3] @ P[:3, :3].T))[3:]
             self.innovations.append((stamp_ns, np.concatenate([T[:3, 3] - P[:3, 3], w])))
         self.history.append((stamp_ns, T))
         self.innovations = [(s, d) for s, d in self.innovations
@@ -116,7 +115,7 @@ class MotionModel:
             s0, T0 = self.history[0]
             dt = (stamp_ns - s0) * 1e-9
             if dt > 1e-6:
-                self.velocity = log_pose(invert_T(T0) @ T) / dt
+                self.velocity = log_se3(invert_T(T0) @ T) / dt
                 if self.config.acceleration and len(self.history) >= 5:
                     v, a, keep = _rates_at_end(self.history, T, stamp_ns)
                     if self.config.planar_rates:
@@ -167,7 +166,7 @@ def _rates_at_end(history: list[tuple[int, np.ndarray]], T: np.ndarray,
     and the fit feed each other and oscillate)."""
     T_inv = invert_T(T)
     tau = np.array([(s - stamp_ns) * 1e-9 for s, _ in history])
-    xi = np.stack([log_pose(T_inv @ P) for _, P in history])
+    xi = np.stack([log_se3(T_inv @ P) for _, P in history])
     A = np.column_stack([np.ones_like(tau), tau, 0.5 * tau * tau])
     coef, *_ = np.linalg.lstsq(A, xi, rcond=None)
     resid = xi - A @ coef

@@ -25,10 +25,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from v2imap.core.geometry import invert_T, rotation_angle_deg
+from v2imap.core.geometry import invert_T, log_se3, rotation_angle_deg
 from v2imap.core.scan import Scan
 from v2imap.maps import ndt, voxel_filter
-from v2imap.maps.localization._geometry import log_pose
 from v2imap.maps.localization.prepared_scan import prepare_scan, scan_crop
 from v2imap.maps.localization.results import FrameResult
 
@@ -264,7 +263,7 @@ class StartUp:
             self.redo_with_deskew(s0, f0)
             self.redo_with_deskew(scan, fr)
             dt = (fr.stamp_ns - f0.stamp_ns) * 1e-9
-            v = log_pose(invert_T(f0.T_map_lidar) @ fr.T_map_lidar) / max(dt, 1e-6)
+            v = log_se3(invert_T(f0.T_map_lidar) @ fr.T_map_lidar) / max(dt, 1e-6)
             if forward:
                 v = v * np.array([1.0, 1.0, 0, 0, 0, 1.0])  # a car does not climb or roll in 0.1 s
             change = float(np.linalg.norm(v[:3] - m.velocity[:3]))
