@@ -76,6 +76,8 @@ class Localizer:
         self.index = 0
         self.initialized = False
         self.failures = 0
+        # the last scan prepared and the velocity it was deskewed with (for _deskew_again)
+        self._deskewed: tuple[Scan | None, np.ndarray | None] = (None, None)
         self.motion = MotionModel(self.config.tracking, prior, prior_T_body_lidar)
         self.gates = HealthGates(self.config.gates)
         self.matcher = NdtMatcher(lmap.ndt_map, self.config.ndt)
@@ -271,7 +273,7 @@ class Localizer:
         gates). In a turn's wind-in or under hard braking the predicted velocity lags the true
         one; the fix of the sweep itself is the better estimate."""
         o = self.config.tracking
-        scan, used = getattr(self, "_deskewed", (None, None))
+        scan, used = self._deskewed
         offs = None if scan is None else scan.fields.get("time_offset_ns")
         if (used is None or offs is None or len(offs) == 0 or not self.config.scan.deskew
                 or (o.redeskew_m <= 0 and o.redeskew_deg <= 0)):
