@@ -53,8 +53,8 @@ PROFILE_STAGES = {
     "start-up checks (motion, place)": (("localization/startup.py", "deskew_first_frames"),
                                         ("localization/startup.py", "confirm_motion")),
     "  pose search (both)": (("localization/search.py", "search"),),
-    "NDT scoring kernels (all NDT above)": (("maps/_kernels.py", "score_derivatives"),
-                                            ("maps/_kernels.py", "score_metrics")),
+    "NDT scoring kernels (all NDT above)": (("maps/_score_kernels.py", "score_derivatives"),
+                                            ("maps/_score_kernels.py", "score_metrics")),
 }
 
 

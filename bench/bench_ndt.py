@@ -343,7 +343,7 @@ def in_process_profile(tgt: np.ndarray, src: np.ndarray, rounds: int, repeats: i
 
     import small_gicp as sg
 
-    from v2imap.maps import _kernels as K
+    from v2imap.maps import _score_kernels as K
 
     def vgicp_state(th):
         t, s = sg.PointCloud(tgt), sg.PointCloud(src)

@@ -38,6 +38,7 @@ __all__ = ["KERNEL_MODULES", "warm_up", "kernels", "uncompiled", "cache_misses",
 KERNEL_MODULES: tuple[str, ...] = (
     "v2imap.io._pc2_kernels",
     "v2imap.maps._kernels",
+    "v2imap.maps._score_kernels",
     "v2imap.maps._dynamic_kernels",
     "v2imap.maps._gaussian_kernels",
     "v2imap.maps._voxel_filter_kernels",

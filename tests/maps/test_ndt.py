@@ -10,6 +10,7 @@ from v2imap.core.errors import InputError, RegistrationError, UsageError
 from v2imap.core.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg, transform_points
 from v2imap.maps import _kernels as K
 from v2imap.maps import _reference as REF
+from v2imap.maps import _score_kernels as S
 from v2imap.maps._ndt_solver import _apply
 from v2imap.maps.ndt import (
     GRID_OFFSETS,
@@ -97,7 +98,7 @@ def test_gradient_and_hessian_match_finite_differences(small, search):
     def ev(Tp):
         R = np.ascontiguousarray(Tp[:3, :3])
         t = np.ascontiguousarray(Tp[:3, 3])
-        return K.score_derivatives(src, R, t, 1.0, radius, *K.grid_arrays([lvl.kernel_args(search)]),
+        return S.score_derivatives(src, R, t, 1.0, radius, *S.grid_arrays([lvl.kernel_args(search)]),
                                    d1, d2)
 
     s0, g0, H0, _ = ev(T)
@@ -126,14 +127,14 @@ def test_kernels_match_numpy_twin(small, search):
     radius = 1.0 if search == "RADIUS" else 0.0
     T = T_from_xyzrpy(0.3, 0.2, -0.05, 0.02, 0.01, -0.1)
     R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
-    s, g, H, nb = K.score_derivatives(src, R, t, 1.0, radius, *K.grid_arrays([lvl.kernel_args(search)]),
+    s, g, H, nb = S.score_derivatives(src, R, t, 1.0, radius, *S.grid_arrays([lvl.kernel_args(search)]),
                                       d1, d2)
     rs, rg, rH, rnb = REF.score_derivatives_ref(src, R, t, lvl, off, radius, d1, d2)
     assert nb == rnb and nb > 0.5 * len(src)
     assert s == pytest.approx(rs, rel=1e-10)
     assert np.allclose(g, rg, rtol=1e-9, atol=1e-9 * np.abs(rg).max())
     assert np.allclose(H, rH, rtol=1e-9, atol=1e-9 * np.abs(rH).max())
-    km = K.score_metrics(src, R, t, 1.0, radius, *K.grid_arrays([lvl.kernel_args(search)]), d1, d2)
+    km = S.score_metrics(src, R, t, 1.0, radius, *S.grid_arrays([lvl.kernel_args(search)]), d1, d2)
     rm = REF.score_metrics_ref(src, R, t, lvl, off, radius, d1, d2)
     assert km[2] == rm[2]
     assert np.allclose([km[0], km[1], km[3], km[4]], [rm[0], rm[1], rm[3], rm[4]], rtol=1e-10)
@@ -153,8 +154,8 @@ def test_grid_kernel_matches_numpy_twin_over_overlapping_grids(search):
     radius = 1.0 if search == "RADIUS" else 0.0
     T = T_from_xyzrpy(0.3, 0.2, -0.05, 0.02, 0.01, -0.1)
     R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
-    s, g, H, nb = K.score_derivatives(src, R, t, 1.0, radius,
-                                      *K.grid_arrays([lvl.kernel_args(search) for lvl in levels]),
+    s, g, H, nb = S.score_derivatives(src, R, t, 1.0, radius,
+                                      *S.grid_arrays([lvl.kernel_args(search) for lvl in levels]),
                                       d1, d2)
     rs, rg, rH, rnb = REF.score_derivatives_ref(src, R, t, levels, K.OFFSETS[search], radius, d1, d2)
     assert nb == rnb == REF.score_derivatives_ref(src, R, t, levels[0], K.OFFSETS[search], radius,
@@ -168,7 +169,7 @@ def test_kernel_exp_matches_numpy():
     """The score kernels' exp (a vectorisable polynomial) agrees with numpy's to 6e-16 relative."""
     x = np.concatenate([np.linspace(-5.0, 60.0, 200001), np.random.default_rng(0).random(10000) * 50])
     ref = np.exp(-x)
-    assert np.all(np.abs(K._exp_neg_array(x) - ref) <= 6e-16 * ref)
+    assert np.all(np.abs(S._exp_neg_array(x) - ref) <= 6e-16 * ref)
 
 
 def _hessians(rng, n):
@@ -195,15 +196,15 @@ def test_optimiser_kernels_match_numpy_twins():
     for H in _hessians(rng, 30):
         g = rng.normal(size=6) * 100.0
         ref, lam_ref = _newton_direction(g, H)
-        step, lam_rel, nt, nr = K.newton_direction(g, H, 0.0)
+        step, lam_rel, nt, nr = S.newton_direction(g, H, 0.0)
         assert np.allclose(step, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
         assert lam_rel == pytest.approx(lam_ref, rel=1e-9, abs=1e-15)
         assert nt == pytest.approx(np.linalg.norm(step[:3])) and nr == pytest.approx(np.linalg.norm(step[3:]))
         if lam_ref > 0:
             remapped = _remap_degenerate(ref, g, H, 0.05)
-            step, *_ = K.newton_direction(g, H, 0.05)
+            step, *_ = S.newton_direction(g, H, 0.05)
             assert np.allclose(step, remapped, rtol=1e-8, atol=1e-10 * np.abs(remapped).max())
-        cov, rt, rr, d, ok = K.information(H)
+        cov, rt, rr, d, ok = S.information(H)
         cov_r, rt_r, rr_r, d_r, ok_r = REF.information_ref(H)
         assert ok == ok_r
         if ok:
@@ -213,7 +214,7 @@ def test_optimiser_kernels_match_numpy_twins():
             assert np.allclose(d, d_r, atol=1e-7)
     T = T_from_xyzrpy(1.0, -2.0, 0.5, 0.1, -0.2, 0.3)
     for delta in (np.zeros(6), np.full(6, 1e-14), rng.normal(size=6) * 0.1):
-        assert np.allclose(K.apply_delta(T, delta), _apply(T, delta), rtol=0, atol=1e-15)
+        assert np.allclose(S.apply_delta(T, delta), _apply(T, delta), rtol=0, atol=1e-15)
 
 
 def test_gaussians_match_direct_computation():

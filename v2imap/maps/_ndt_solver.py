@@ -62,7 +62,7 @@ class _Evaluator:
 
     def __init__(self, src: np.ndarray, level: VoxelLevel | Sequence[VoxelLevel], search: str,
                  outlier_ratio: float):
-        from v2imap.maps import _kernels as K
+        from v2imap.maps import _score_kernels as K
 
         levels = [level] if isinstance(level, VoxelLevel) else list(level)
         self.K = K
@@ -82,7 +82,7 @@ class _Evaluator:
         if self.max_threads >= numba.config.NUMBA_NUM_THREADS:
             return kernel(*args)
         # a thread costs more to wake than a few chunks take: small clouds run on fewer
-        # threads (the sums are the same for any number, see _kernels)
+        # threads (the sums are the same for any number, see _score_kernels)
         n = numba.get_num_threads()
         if n <= self.max_threads:
             return kernel(*args)
@@ -116,7 +116,7 @@ _GRID_ARRAYS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _grid_arrays(levels: list[VoxelLevel], search: str) -> tuple:
-    """``_kernels.grid_arrays`` of these levels' kernel arguments, kept while their neighbour
+    """``_score_kernels.grid_arrays`` of these levels' kernel arguments, kept while their neighbour
     lists stay the same (a level rebuilds them after any change)."""
     lists = tuple(lvl.neighbor_lists(search) for lvl in levels)
     per = _GRID_ARRAYS.setdefault(levels[0], {})
@@ -124,7 +124,7 @@ def _grid_arrays(levels: list[VoxelLevel], search: str) -> tuple:
     hit = per.get(key)
     if hit is not None and all(a is b for a, b in zip(hit[0], lists, strict=True)):
         return hit[1]
-    from v2imap.maps import _kernels as K
+    from v2imap.maps import _score_kernels as K
 
     arrays = K.grid_arrays([lvl.kernel_args(search) for lvl in levels])
     per[key] = (lists, arrays)
@@ -176,7 +176,7 @@ def _optimise_level(ev: _Evaluator, T: np.ndarray, opts: NdtConfig, eps_t: float
     Returns (T, iterations, step_converged, failure, H) with H the score Hessian at the last
     iterate (for a converged run: before the final sub-tolerance step, i.e. within the
     epsilons of T; re-evaluating it there would change nothing but the time)."""
-    from v2imap.maps._kernels import apply_delta, newton_direction
+    from v2imap.maps._score_kernels import apply_delta, newton_direction
 
     score, g, H, nb = ev.derivatives(T)
     if nb == 0:

@@ -1,4 +1,5 @@
-"""Plain-numpy twin of :mod:`v2imap.maps._kernels` (same math, vectorised, no numba).
+"""Plain-numpy twin of :mod:`v2imap.maps._kernels` and :mod:`v2imap.maps._score_kernels` (same
+math, vectorised, no numba).
 
 Slow but obviously written; the tests check the kernels against it. Voxel lookup here uses a
 sorted key array and ``searchsorted`` instead of the kernels' hash table.
@@ -62,7 +63,7 @@ def score_derivatives_ref(src, R, t, level, offsets, radius, d1, d2):
     """Score, gradient (6), Hessian (6,6), points with neighbours: the textbook formulas of
     NDT_NOTES §2 with the Jacobian J = [I | -[z]x] of the pose perturbation. ``level`` may be
     a list of levels (overlapping grids): the sums over them, with the first one's count, as
-    :func:`~v2imap.maps._kernels.score_derivatives` on ``grid_arrays`` of them."""
+    :func:`~v2imap.maps._score_kernels.score_derivatives` on ``grid_arrays`` of them."""
     if isinstance(level, list | tuple):
         out = [score_derivatives_ref(src, R, t, lvl, offsets, radius, d1, d2) for lvl in level]
         return (sum(o[0] for o in out), sum(o[1] for o in out), sum(o[2] for o in out),
@@ -105,7 +106,7 @@ def score_metrics_ref(src, R, t, level, offsets, radius, d1, d2):
 
 
 def information_ref(H):
-    """:func:`~v2imap.maps._kernels.information` in numpy: (covariance, translation and
+    """:func:`~v2imap.maps._score_kernels.information` in numpy: (covariance, translation and
     rotation information ratios, least-constrained direction, whether -H has a positive
     eigenvalue)."""
     from v2imap.maps._ndt_solver import _degeneracy
