@@ -51,18 +51,27 @@ def rehash(keys, bits):
     return table_keys, table_vals
 
 
+@njit(cache=True, inline="always")
+def _point_key(pts, p, voxel, offset, nbits):
+    """Point ``p``'s voxel index packed into one int64, or -1 outside the key range."""
+    i = np.int64(math.floor(pts[p, 0] / voxel)) + offset
+    j = np.int64(math.floor(pts[p, 1] / voxel)) + offset
+    k = np.int64(math.floor(pts[p, 2] / voxel)) + offset
+    if i < 0 or j < 0 or k < 0 or i >= 2 * offset or j >= 2 * offset or k >= 2 * offset:
+        return np.int64(-1)
+    return (i << (2 * nbits)) | (j << nbits) | k
+
+
 @njit(cache=True)
 def pack_keys(pts, voxel, offset, nbits):
     """``pack_voxel_keys`` in one pass: each point's voxel index packed into one int64, and
     whether every index was within the key range (if not, the keys are not meaningful)."""
     keys = np.empty(len(pts), dtype=np.int64)
     for p in range(len(pts)):
-        i = np.int64(math.floor(pts[p, 0] / voxel)) + offset
-        j = np.int64(math.floor(pts[p, 1] / voxel)) + offset
-        k = np.int64(math.floor(pts[p, 2] / voxel)) + offset
-        if i < 0 or j < 0 or k < 0 or i >= 2 * offset or j >= 2 * offset or k >= 2 * offset:
+        key = _point_key(pts, p, voxel, offset, nbits)
+        if key < 0:
             return keys, False
-        keys[p] = (i << (2 * nbits)) | (j << nbits) | k
+        keys[p] = key
     return keys, True
 
 
@@ -377,15 +386,12 @@ def established(pts, voxel, offset, nbits, table_keys, table_vals, bits, hits, f
     """Per point whether its voxel is established background (``VoxelOccupancy.established``)
     and whether every point was within the key range (if not, nothing is decided)."""
     mask = (1 << bits) - 1
-    lim = 1 << (2 * nbits)
     out = np.zeros(len(pts), dtype=np.bool_)
     for p in range(len(pts)):
-        i = np.int64(math.floor(pts[p, 0] / voxel)) + offset
-        j = np.int64(math.floor(pts[p, 1] / voxel)) + offset
-        k = np.int64(math.floor(pts[p, 2] / voxel)) + offset
-        if i < 0 or j < 0 or k < 0 or i >= 2 * offset or j >= 2 * offset or k >= 2 * offset:
+        key = _point_key(pts, p, voxel, offset, nbits)
+        if key < 0:
             return out, False
-        v = _find(i * lim + (j << nbits) + k, table_keys, table_vals, mask, bits)
+        v = _find(key, table_keys, table_vals, mask, bits)
         if v < 0:
             continue
         span = max(frame - np.int64(first_hit[v]), 1)
