@@ -14,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+import dask
 import pytest
 
 from v2imap.batch import BatchConfig, run_batch
@@ -88,8 +89,10 @@ def test_a_lost_worker_is_retried_once_then_reported(plan):
         runner = threading.Thread(target=lambda: box.update(result=run_batch(config)))
         runner.start()
         # the unit's worker killed while it runs, then again while its retry runs on the
-        # restarted worker
-        killed = _kill_while_running(client, "map/north", 2, time.monotonic() + 60)
+        # restarted worker; a pid asked of the killed worker fails within a second instead of
+        # dask's 30 s connect timeout, so the retry is not missed while the scheduler waits
+        with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+            killed = _kill_while_running(client, "map/north", 2, time.monotonic() + 60)
         runner.join(120)
     assert len(killed) == 2 and "result" in box
     rows = {r["unit"]: r for r in box["result"].rows}
