@@ -28,7 +28,7 @@ bench: $(STAMP)
 	@echo "figures written to docs/benchmarks.md"
 
 lint: $(STAMP)
-	$(BIN)/ruff check v2imap tests bench examples
+	$(BIN)/ruff check v2imap tests bench examples training
 
 clean:
 	rm -rf $(VENV) demo_out .pytest_cache

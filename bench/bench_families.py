@@ -16,7 +16,12 @@ was designed on the wrong starts of ``plaza`` seeds 2003, 2005, 2007 among ``tju
 acceleration, the sweep deskewed again, the covariance widened by the fixes' scatter) and the
 detector's open space over a static box's roof were designed on ``tjunction`` seed 1000
 (``SEED_1000_DIAGNOSIS``: its turn and its building's set-back ground floor), which is
-therefore no longer held out for them; seeds 1002 and 1003 were never looked at.
+therefore no longer held out for them; seeds 1002 and 1003 were never looked at. The
+vehicle-evidence classifier of the background detector (``--classifier builtin``, the
+default) was trained on simulated ``fourway`` seeds 0–9, ``tjunction`` and ``plaza`` seeds
+2000–2009 (its sidecar YAML lists them; ``training/train_vehicle_evidence.py``), and its
+decision threshold chosen on the last two of each; ``--classifier none`` runs the geometric
+rules alone, to report the two side by side.
 ``skewed`` and ``boulevard`` were never used for tuning (``plaza`` only for the start
 confirmation), and otherwise the seeds used here (1000, 1001) were never looked at while
 designing, for ``fourway`` and ``tjunction`` too. A change is
@@ -65,9 +70,11 @@ VEHICLES = ("Car", "Van", "Truck")
 RS_TOPIC, V_TOPIC = "/roadside/lidar/points", "/vehicle/lidar/points"
 
 
-def run_chain(world: str, seed: int, frames: int, root: Path) -> dict[str, Path]:
-    """The README chain into ``root``; returns the folders it wrote."""
+def run_chain(world: str, seed: int, frames: int, root: Path, classifier: str = "builtin") -> dict[str, Path]:
+    """The README chain into ``root`` (``classifier``: ``background.static.classifier``);
+    returns the folders it wrote."""
     from v2imap.detect import BackgroundConfig, SubtractionConfig
+    from v2imap.detect.background_config import StaticVehicleConfig
     from v2imap.io.inputs import InputSpec
     from v2imap.jobs.build_map import BuildMapConfig, run_build_map
     from v2imap.jobs.detect import DetectConfig, run_detect
@@ -85,9 +92,12 @@ def run_chain(world: str, seed: int, frames: int, root: Path) -> dict[str, Path]
     run_build_map(BuildMapConfig(inputs=(InputSpec(bag, RS_TOPIC),), output=str(d["map"]), preview=False))
     run_localize(LocalizeConfig(mapdir=str(d["map"]), input=bag, topic=V_TOPIC), d["loc"])
     traj = str(d["loc"] / "trajectory.tum")
-    run_detect(DetectConfig(input=bag, output=str(d["det_rs"]), map_dir=str(d["map"]), topic=RS_TOPIC))
+    static = StaticVehicleConfig(classifier=classifier)
+    run_detect(DetectConfig(input=bag, output=str(d["det_rs"]), map_dir=str(d["map"]), topic=RS_TOPIC,
+                            background=BackgroundConfig(static=static)))
     run_detect(DetectConfig(input=bag, output=str(d["det_veh"]), map_dir=str(d["map"]), poses=traj, topic=V_TOPIC,
-                            background=BackgroundConfig(subtraction=SubtractionConfig(enabled=False))))
+                            background=BackgroundConfig(subtraction=SubtractionConfig(enabled=False),
+                                                        static=static)))
     run_fuse(FuseConfig(vehicle=str(d["det_veh"]), roadside=str(d["det_rs"]), vehicle_poses=traj,
                         roadside_pose=str(d["map"]), output=str(d["fused"])))
     return d
@@ -297,6 +307,24 @@ def localize_figures(d: dict[str, Path]) -> dict[str, float | None]:
 # --------------------------------------------------------------------------- main
 
 
+def classifier_training(name: str) -> str:
+    """The worlds and seeds the vehicle-evidence classifier ``name`` was trained and validated
+    on (its sidecar YAML), as ``fourway seeds 0-9; ...``; empty for ``none``."""
+    import yaml
+
+    from v2imap.detect.vehicle_evidence import BUILTIN_MODEL
+
+    if name in ("", "none"):
+        return ""
+    side = (BUILTIN_MODEL if name == "builtin" else Path(name)).with_suffix(".yaml")
+    info = yaml.safe_load(side.read_text())["training"]
+    seeds: dict[str, list[int]] = {}
+    for ws in info["train"] + info["validation"]:
+        w, s = ws.split(":")
+        seeds.setdefault(w, []).append(int(s))
+    return "; ".join(f"{w} seeds {min(v)}-{max(v)}" for w, v in seeds.items())
+
+
 def _pool(rows: list[dict]) -> dict:
     """Per family: the mean of each figure over its seeds (None where no seed has one)."""
     keys = list(dict.fromkeys(k for r in rows for k in r))
@@ -316,6 +344,8 @@ def main(argv: list[str] | None = None) -> tuple[dict, str]:
     ap.add_argument("--frames", type=int, default=70)
     ap.add_argument("--quick", action="store_true", help="one seed, 20 frames per family")
     ap.add_argument("--keep", help="keep every run's folders under this folder")
+    ap.add_argument("--classifier", default="builtin",
+                    help="background.static.classifier of both detectors (none: the geometric rules alone)")
     args = ap.parse_args(argv)
     if args.quick:
         args.seeds, args.frames = args.seeds[:1], 20
@@ -323,8 +353,11 @@ def main(argv: list[str] | None = None) -> tuple[dict, str]:
     tuned = [s for s in args.seeds if lo <= s <= hi]
     diag = "; ".join(f"{w} seeds {a}-{b}" for w, (a, b) in DIAGNOSIS.items())
     loc_diag = "; ".join(f"{w} seeds {a}-{b}" for w, (a, b) in LOCALIZE_DIAGNOSIS.items())
+    trained = classifier_training(args.classifier)
     print(f"tuned on: world {TUNING['world']}, seeds {lo}-{hi} (false-box diagnosis: {diag}; localize "
-          f"start diagnosis: {loc_diag}; motion model and roof test: tjunction seed 1000); measured "
+          f"start diagnosis: {loc_diag}; motion model and roof test: tjunction seed 1000"
+          + (f"; vehicle-evidence classifier trained on {trained}" if trained else
+             "; no vehicle-evidence classifier") + "); measured "
           f"here (held out): worlds {', '.join(args.worlds)}, seeds {', '.join(map(str, args.seeds))}, "
           f"{args.frames} frames each" + (f" (seeds {tuned} of {TUNING['world']} are tuning seeds)" if tuned else ""))
     per_world: dict[str, dict] = {}
@@ -339,7 +372,7 @@ def main(argv: list[str] | None = None) -> tuple[dict, str]:
             with tempfile.TemporaryDirectory(dir=args.keep) as tmp:
                 root = Path(args.keep) / f"{world}_{seed}" if args.keep else Path(tmp)
                 try:
-                    d = run_chain(world, seed, args.frames, root)
+                    d = run_chain(world, seed, args.frames, root, args.classifier)
                     row = {**detection_figures(d), **ap_figures(d), **localize_figures(d)}
                 except Exception as exc:   # a failed stage is a figure too: say which and go on
                     row = {"failed": f"{type(exc).__name__}: {exc}"[:120]}
@@ -358,12 +391,15 @@ def main(argv: list[str] | None = None) -> tuple[dict, str]:
     md = (f"Tuned on world `{TUNING['world']}` seeds {lo}–{hi}; the static-object evidence was designed on "
           f"the false boxes of {diag_md}; the localizer's confirmation of a global start on the wrong "
           f"starts among {loc_md}; the localizer's motion model and the detector's roof test on "
-          f"{mot_md}. Every figure below is on held-out seeds "
+          f"{mot_md}"
+          + (f"; the vehicle-evidence classifier (`--classifier {args.classifier}`) trained on "
+             + trained.replace("-", "–") if trained else "; no vehicle-evidence classifier (`--classifier none`)")
+          + ". Every figure below is on held-out seeds "
           f"{', '.join(map(str, args.seeds))} ({args.frames} frames each)"
           + (f", except {mot_md} for those two" if any(SEED_1000_DIAGNOSIS.get(w, (-1, -1))[0] in args.seeds
                                                        for w in args.worlds) else "")
-          + "; `skewed` and `boulevard` were never used for tuning, `plaza` only for the start "
-          "confirmation.\n\n"
+          + "; `skewed` and `boulevard` were never used for tuning or training, `plaza` only for the "
+          "start confirmation and the classifier's training.\n\n"
           + table(["world", "seed", "mount", "RSU height m", "pitch °", "roadside LiDAR", "vehicle LiDAR",
                    "ego start m"], draws)
           + "\n\n" + columns_table(per_world))

@@ -2,8 +2,13 @@
 
 A small ray caster (a roadside mast over flat ground, axis-aligned solid boxes) gives exact
 scans: a parked car hides the ground under it; a planter shorter than a car, which the class
-prior completes to a car's length, and a bus shelter open towards the mast do not."""
+prior completes to a car's length, and a bus shelter open towards the mast do not. The "car"
+here is a solid box standing on the ground, which the vehicle-evidence classifier rightly
+takes for a skip, so these tests judge the geometric rules with the classifier off
+(``tests/detect/test_vehicle_evidence.py`` judges it on the simulator's car mesh)."""
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -51,6 +56,7 @@ SHELTER = [_box(25.0, 0.0, 0.06, 4.0, 2.5),                 # back wall
 
 def _static_vehicles(scene: list, options: BackgroundConfig) -> list[Box3D]:
     """Vehicles the detector reports among the map's own points (the scan is the map)."""
+    options = replace(options, static=replace(options.static, classifier="none"))
     hits = _cast(scene)
     T_map_sensor = np.eye(4)
     T_map_sensor[:3, 3] = SENSOR
@@ -117,6 +123,7 @@ ROOF = np.array([0.0, 0.0, 1.7])          # a vehicle's LiDAR beside the mast
 
 def _vehicle_side(scene: list, options: BackgroundConfig) -> list[Box3D]:
     """Vehicles a roof sensor reports with the mast's map as ground and evidence only."""
+    options = replace(options, static=replace(options.static, classifier="none"))
     model = BackgroundModel.from_map(_cast(scene), options)
     scan = _cast(scene, el_deg=(-25.0, 2.0), step_deg=0.12, sensor=ROOF)
     scan = scan[np.linalg.norm(scan[:, :2] - ROOF[:2], axis=1) < 60.0]

@@ -12,6 +12,7 @@ from v2imap.detect import (
     BackgroundConfig,
     BoxFitConfig,
     FreeSpaceConfig,
+    StaticVehicleConfig,
     TrackConfig,
     detect_background,
     track_detections,
@@ -92,12 +93,15 @@ def test_simulated_car_entering_the_view_is_tracked(roadside_simulation):
     model, scans = roadside_simulation(26, 10, range(3, 8))
     gts = [gt for *_, gt in scans]
     # the tracker's corrections are measured on boxes fitted without the ray reach and roof
-    # centring, which place this car better themselves (then the plain tracker keeps it too)
+    # centring, which place this car better themselves (then the plain tracker keeps it too);
+    # every parked car with >= 5 points counts, so the vehicle-evidence classifier, which
+    # reports no sparse parked car 50 m out that shows no vehicle's body, is off
+    no_classifier = StaticVehicleConfig(classifier="none")
     plain_fit = BackgroundConfig(box_fit=BoxFitConfig(centre_roof=False),
-                                 free_space=FreeSpaceConfig(reach=0.0))
+                                 free_space=FreeSpaceConfig(reach=0.0), static=no_classifier)
     frames = [detect_background(pts, T, model, plain_fit, stamp_ns=s, frame_id="roadside_lidar")
               for pts, T, s, _ in scans]
-    current = [detect_background(pts, T, model, BackgroundConfig(), stamp_ns=s,
+    current = [detect_background(pts, T, model, BackgroundConfig(static=no_classifier), stamp_ns=s,
                                  frame_id="roadside_lidar") for pts, T, s, _ in scans]
 
     def found(options, frames=frames):

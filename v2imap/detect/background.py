@@ -15,7 +15,10 @@ Pipeline per scan (all geometry in the level map frame, whose z axis is up):
    (:mod:`v2imap.detect.sparse`);
 6. optionally the same on clusters of *static* non-ground points (parked cars are part of the
    map, so subtraction alone cannot find them): only those whose shape is clearly a vehicle
-   are kept, with a lower score, and none that overlaps a moving vehicle's box.
+   are kept, with a lower score, and none that overlaps a moving vehicle's box; the
+   vehicle-evidence classifier (:mod:`v2imap.detect.vehicle_evidence`) judges each on its
+   body's shape (with subtraction off, every box of static structure), and its probability
+   multiplies the score.
 
 Without a map (:func:`detect_without_map`) every non-ground point is foreground and only the
 class shape rules decide; that is the vehicle-only baseline.
@@ -39,6 +42,7 @@ from v2imap.detect.boxfit import VEHICLES, inside_box, static_vehicle
 from v2imap.detect.cluster_boxes import cluster_boxes
 from v2imap.detect.free_space import FreeSpace, opaque_body
 from v2imap.detect.sparse import align_sparse_boxes, drop_static_duplicates, refit_sparse
+from v2imap.detect.vehicle_evidence import body_features, load_classifier, low_points
 
 __all__ = ["detect_background", "detect_without_map"]
 
@@ -73,7 +77,7 @@ def detect_without_map(points_xyz: np.ndarray, options: BackgroundConfig = DEFAU
 
 def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: BackgroundModel,
                       options: BackgroundConfig = DEFAULT_CONFIG, *, stamp_ns: int = 0,
-                      frame_id: str = "lidar") -> Detections:
+                      frame_id: str = "lidar", candidates: list | None = None) -> Detections:
     """Detect objects in one scan against the static scene ``model``.
 
     Parameters
@@ -88,6 +92,10 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
         The detector's config; ``output_frame`` picks the frame of the boxes.
     stamp_ns, frame_id
         Stamp (integer ns) and sensor frame of the scan.
+    candidates
+        If given, gets ``(box, features, probability)`` for every box of static structure
+        the vehicle-evidence classifier judged (level frame; probability ``nan`` without a
+        classifier): what training and diagnosis of that classifier read.
 
     Returns
     -------
@@ -119,11 +127,13 @@ def detect_background(points_xyz: np.ndarray, T_map_sensor: np.ndarray, model: B
                           reach=options.free_space.reach, use_kernels=options.use_kernels)
                 if options.free_space.rays else FreeSpace(ground_xy, use_kernels=options.use_kernels))
     scan = pm
+    low = low_points(pm, rel)
     pm, ground = pm[keep], ground[keep]
     found = _found_boxes(pm, ground, model, T_level_sensor[:2, 3], options, free)
+    evidence = _Evidence(options, T_level_sensor[:3, 3], free, scan, low, candidates)
     if not options.subtraction.enabled and model.has_map:
-        found = _drop_seen_through_structure(found, model, free, options)
-    boxes = _scored_boxes(found, options, free, scan)
+        found = _drop_seen_through_structure(found, model, free, options, evidence)
+    boxes = _scored_boxes(found, options, free, scan, evidence)
     boxes = drop_static_duplicates(boxes)
     if options.sparse.align:
         boxes = align_sparse_boxes(boxes)
@@ -181,13 +191,48 @@ def _roofed(box: Box3D, points: np.ndarray, gap: float, min_points: int = 3) -> 
     return int(np.count_nonzero(inside_box(box, points[near, :2], -0.1))) >= min_points
 
 
+class _Evidence:
+    """The vehicle-evidence classifier (:mod:`v2imap.detect.vehicle_evidence`) over one
+    scan's boxes of static structure; ``candidates`` collects what it judged."""
+
+    def __init__(self, options: BackgroundConfig, sensor_xyz: np.ndarray, free: FreeSpace | None,
+                 scan: np.ndarray, low: np.ndarray, candidates: list | None) -> None:
+        self.classifier = load_classifier(options.static.classifier)
+        self.min_probability = options.static.min_probability
+        self.moving_sensor = not options.subtraction.enabled
+        self.sensor_xyz, self.free, self.scan, self.candidates = sensor_xyz, free, scan, candidates
+        self.low = low
+
+    def probabilities(self, boxes: list[Box3D], map_shares: list[float]) -> np.ndarray:
+        """The probability that each box is a vehicle (1 where nothing judges it)."""
+        judged = [i for i, b in enumerate(boxes) if "_cluster" in b.extra]
+        p = np.ones(len(boxes))
+        if not judged or (self.classifier is None and self.candidates is None):
+            return p
+        feats = np.stack([body_features(boxes[i], *boxes[i].extra["_cluster"], self.sensor_xyz,
+                                        self.free, self.scan, self.low, map_shares[i],
+                                        self.moving_sensor)
+                          for i in judged])
+        q = (self.classifier.probability(feats) if self.classifier is not None
+             else np.full(len(judged), np.nan))
+        if self.candidates is not None:
+            self.candidates.extend((replace(boxes[i], extra={}), f, float(v))
+                                   for i, f, v in zip(judged, feats, q, strict=True))
+        p[judged] = np.where(np.isnan(q), 1.0, q)
+        return p
+
+    def keep(self, p: float) -> bool:
+        return self.classifier is None or p >= self.min_probability
+
+
 def _scored_boxes(found: list[tuple[Box3D, bool]], options: BackgroundConfig,
-                  free: FreeSpace | None = None, scan: np.ndarray | None = None) -> list[Box3D]:
+                  free: FreeSpace | None = None, scan: np.ndarray | None = None,
+                  evidence: _Evidence | None = None) -> list[Box3D]:
     """Static boxes that are clearly vehicles, at a lower score, and every moving one;
-    ``scan``: the whole scan in the level frame, for the open space over a static box."""
-    boxes: list[Box3D] = []
+    ``scan``: the whole scan in the level frame, for the open space over a static box;
+    ``evidence``: the classifier that judges the static boxes the rules kept."""
+    ruled: list[tuple[Box3D, bool]] = []
     for box, static in found:
-        box.extra.pop("_cluster", None)
         if static and not static_vehicle(box, options.static.min_visible, options.static.min_step,
                                          options.static.max_roof_share, options.static.profile_length):
             continue  # static poles, bushes, kiosks, skips: only a vehicle's body is trusted
@@ -195,33 +240,58 @@ def _scored_boxes(found: list[tuple[Box3D, bool]], options: BackgroundConfig,
             continue  # the scan saw through it: a shelter, a rack, a bush smaller than its box
         if static and options.static.roof_gap > 0 and scan is not None and _roofed(box, scan, options.static.roof_gap):
             continue  # something continues right above it: the foot of a taller structure
-        scale = options.static.score_scale if static else 1.0
+        ruled.append((box, static))
+    p = np.ones(len(ruled))
+    if evidence is not None:
+        statics = [i for i, (_, static) in enumerate(ruled) if static]
+        p[statics] = evidence.probabilities([ruled[i][0] for i in statics], [1.0] * len(statics))
+    boxes: list[Box3D] = []
+    for (box, static), prob in zip(ruled, p, strict=True):
+        box.extra.pop("_cluster", None)
+        if static and evidence is not None and not evidence.keep(prob):
+            continue  # no vehicle's body: skips, containers, kiosks, bushes
+        scale = options.static.score_scale * prob if static else 1.0
         boxes.append(replace(box, score=box.score * scale, frame_id="map",
                              extra={**box.extra, "static": static}))
     return boxes
 
 
 def _drop_seen_through_structure(found: list[tuple[Box3D, bool]], model: BackgroundModel,
-                                 free: FreeSpace | None, options: BackgroundConfig
+                                 free: FreeSpace | None, options: BackgroundConfig,
+                                 evidence: _Evidence | None = None
                                  ) -> list[tuple[Box3D, bool]]:
     """With subtraction off (a sensor that sees faces the map never saw), the vehicle boxes of
-    static structure whose body the scan saw through. Structure: at least
-    ``static.map_share`` of the points are map points, or the box lies beyond the map's view
+    static structure whose body the scan saw through, or that the vehicle-evidence classifier
+    (``evidence``) finds no vehicle's body in. Structure: at least ``static.map_share`` of the
+    points are map points, or the box lies beyond the map's view
     (:meth:`BackgroundModel.in_view`), where nothing tells a parked from a moving object; a
     moving vehicle's points are not in the map. Such a box is a vehicle only if it hides what
-    a body hides (:func:`~v2imap.detect.free_space.opaque_body` at ``static.seen_max_free``)."""
+    a body hides (:func:`~v2imap.detect.free_space.opaque_body` at ``static.seen_max_free``);
+    a kept box's score is multiplied by the classifier's probability."""
     limit = options.static.seen_max_free
-    if limit <= 0 or free is None:
-        return found
-    out = []
+    out, judged, shares = [], [], []
     for box, static in found:
         if box.label in VEHICLES:
-            structure = (float(box.extra.get("background_fraction", 0.0)) >= options.static.map_share
+            share = float(box.extra.get("background_fraction", 0.0))
+            structure = (share >= options.static.map_share
                          or not bool(model.in_view(box.center_xyz[None, :2])[0]))
-            if structure and not opaque_body(box, free, limit):
+            if structure and limit > 0 and free is not None and not opaque_body(box, free, limit):
                 continue
+            if structure:
+                judged.append(len(out))
+                shares.append(share)
         out.append((box, static))
-    return out
+    if evidence is None or not judged:
+        return out
+    p = evidence.probabilities([out[i][0] for i in judged], shares)
+    drop = set()
+    for i, prob in zip(judged, p, strict=True):
+        if not evidence.keep(prob):
+            drop.add(i)
+        elif prob < 1.0:
+            box, static = out[i]
+            out[i] = (replace(box, score=box.score * prob), static)
+    return [bs for i, bs in enumerate(out) if i not in drop]
 
 
 def _in_output_frame(boxes: list[Box3D], output_frame: str, T_level_sensor: np.ndarray,

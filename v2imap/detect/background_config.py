@@ -189,6 +189,15 @@ class StaticVehicleConfig:
                                      # the ground floor). Cars stand with more than this clear
                                      # above them under trees and in car ports; a structure
                                      # continues straight on (0: off)
+    classifier: str = "builtin"      # the vehicle-evidence classifier that judges every box
+                                     # of static structure that passed the rules above
+                                     # (v2imap.detect.vehicle_evidence): "builtin" (the shipped
+                                     # ONNX model), a path to an .onnx model with its sidecar
+                                     # YAML, or "none"
+    min_probability: float = 0.5     # ... a box it gives a lower probability of being a vehicle
+                                     # is background; a kept box's score is multiplied by it.
+                                     # 0.5: more likely a vehicle than not (a probability, not a
+                                     # value fitted to a scene)
     map_share: float = 0.3           # ... "static structure": this share of map points; a moving
                                      # vehicle's points are not in the map (0.21 at the 95th
                                      # percentile on the tuning seeds: the lowest points of a

@@ -117,6 +117,7 @@ def refit_sparse(found: list[tuple[Box3D, bool]], sensor_xy: np.ndarray, options
             out.append((b, static))
             continue
         nb.extra["refit_deg"] = round(float(np.degrees(delta)), 2)
+        nb.extra["_cluster"] = cl
         if "background_fraction" in b.extra:
             nb.extra["background_fraction"] = b.extra["background_fraction"]
         out.append((nb, static))

@@ -273,7 +273,7 @@ def detection_summary(config: DetectConfig, frames: list[Detections], meta: dict
         "command": "detect", "version": __version__, "inputs": input_paths(config),
         "detector": config.detector, "frames": len(frames), "boxes": int(sum(len(d) for d in frames)),
         "boxes_per_class": per_class, "seconds": round(seconds, 3), **stats,
-        **{k: v for k, v in meta.items() if k in ("model_sha256", "map_points", "map_tilt_deg")},
+        **{k: v for k, v in meta.items() if k in ("model_sha256", "map_points", "map_tilt_deg", "vehicle_evidence")},
     }
 
 
@@ -430,6 +430,7 @@ def _map_detector(config: DetectConfig):
     from v2imap.core.pointcloud import deskew_along
     from v2imap.detect.background import detect_background
     from v2imap.detect.background_model import BackgroundModel
+    from v2imap.detect.vehicle_evidence import load_classifier
     from v2imap.io.map_files import read_map
 
     options = config.background
@@ -447,6 +448,9 @@ def _map_detector(config: DetectConfig):
             "moving_sensor": moving}
     if options.output_frame in ("map", "level"):
         meta["T_map_frame"] = (np.eye(4) if options.output_frame == "map" else T_map_level).tolist()
+    classifier = load_classifier(options.static.classifier) if options.static.enabled else None
+    if classifier is not None:
+        meta["vehicle_evidence"] = {"model": options.static.classifier, "sha256": classifier.sha256}
 
     def run_bg(scan: Scan) -> Detections:
         T = traj.pose_at(scan.stamp_ns, interpolate=moving)
