@@ -18,6 +18,8 @@ ndt:
   coarse_to_fine: [2.0]    # coarser NDT levels run first for a moving sensor
   max_cell_ratio: 0.25     # cells and source voxels at most this times the first scan's median
                            # range, for scenes a few metres across (null: as configured)
+  coarse_min_jump_m: 0.05  # a moving sensor runs the coarse levels only after a frame that ended
+  coarse_min_jump_deg: 0.5 # this far from its prediction (null: every frame)
 sensor:
   mode: auto               # auto | static (roadside mast) | moving (vehicle)
 keyframes:

@@ -39,6 +39,7 @@ KERNEL_MODULES: tuple[str, ...] = (
     "v2imap.io._pc2_kernels",
     "v2imap.maps._kernels",
     "v2imap.maps._score_kernels",
+    "v2imap.maps._step_kernels",
     "v2imap.maps._dynamic_kernels",
     "v2imap.maps._gaussian_kernels",
     "v2imap.maps._voxel_filter_kernels",

@@ -34,6 +34,51 @@ def test_carve_kernel_equals_numpy_twin_beyond_the_farthest_return():
         assert masks[0].any() and not masks[0].all()
 
 
+def test_carving_by_blocks_counts_the_misses_of_every_voxel_tested(monkeypatch):
+    """Blocks of voxels behind nearer returns, beyond the farthest one or outside the image's
+    rows are skipped whole; the voxels added since the block index are tested one by one:
+    the misses are those of the twin, frame after frame, from near and far poses."""
+    from v2imap.maps import dynamic
+
+    monkeypatch.setattr(dynamic, "_BLOCK_MIN_SKIPPED", 0.0)  # the blocks every frame
+    rng = np.random.default_rng(8)
+    a = VoxelOccupancy(0.2, backend="numba", capacity=64)
+    b = VoxelOccupancy(0.2, backend="numpy", capacity=64)
+    # a street: ground, two facades, a box in front of one; a ring sensor driving along it
+    g = rng.uniform([-60, -8, -0.05], [60, 8, 0.05], (30000, 3))
+    walls = rng.uniform([-60, -8, 0], [60, 8, 12], (30000, 3))
+    walls[:, 1] = np.where(walls[:, 1] > 0, 8.0, -8.0) + rng.normal(0, 0.03, len(walls))
+    box = rng.uniform([5, 2, 0], [9, 4, 2], (3000, 3))
+    world = np.vstack([g, walls, box])
+    opts = DynamicConfig()
+    az = np.linspace(-np.pi, np.pi, 1800, endpoint=False)
+    el = np.radians(np.arange(-15, 16, 2.0))
+    for f in range(8):
+        T = T_from_xyzrpy(-40.0 + 12.0 * f, 0.5, 1.8, 0.01, -0.01, 0.05 * f)
+        pts = (world - T[:3, 3]) @ T[:3, :3]  # sensor frame
+        r = np.linalg.norm(pts, axis=1)
+        # the first returns along a 16-ring pattern: the nearest point per (ring, azimuth)
+        e = np.arcsin(pts[:, 2] / r)
+        ring = np.abs(e[:, None] - el[None, :]).argmin(1)
+        cell = ring * len(az) + np.floor((np.arctan2(pts[:, 1], pts[:, 0]) + np.pi)
+                                         / (2 * np.pi) * len(az)).astype(int)
+        near = (np.abs(e - el[ring]) < np.radians(0.3)) & (r < 70)
+        order = np.lexsort((r[near], cell[near]))
+        first = np.unique(cell[near][order], return_index=True)[1]
+        scan = pts[near][order][first]
+        if f % 3 == 2:  # the box drove off
+            world = world[~((world[:, 0] > 5) & (world[:, 0] < 9) & (world[:, 2] > 0.2))]
+        local = scan @ T[:3, :3].T + T[:3, 3]
+        a.integrate(local, None, f)
+        b.integrate(local, None, f)
+        assert a.carve(scan, T, f, opts) == b.carve(scan, T, f, opts)
+        ia, ib = np.argsort(a.keys[: a.n]), np.argsort(b.keys[: b.n])
+        np.testing.assert_array_equal(a.misses[: a.n][ia], b.misses[: b.n][ib])
+        np.testing.assert_array_equal(a.misses_since_hit[: a.n][ia], b.misses_since_hit[: b.n][ib])
+    assert a._blocks is not None and 0 < a._blocks[3] < a.n and a._plain_carves == 0
+    assert a.misses[: a.n].sum() > 100
+
+
 def test_probe_groups_kernel_equals_numpy_twin():
     rng = np.random.default_rng(4)
     a = _store("numba", rng)

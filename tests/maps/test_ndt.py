@@ -11,6 +11,7 @@ from v2imap.core.geometry import T_from_xyzrpy, invert_T, rotation_angle_deg, tr
 from v2imap.maps import _kernels as K
 from v2imap.maps import _reference as REF
 from v2imap.maps import _score_kernels as S
+from v2imap.maps import _step_kernels as ST
 from v2imap.maps._ndt_solver import _apply
 from v2imap.maps.ndt import (
     GRID_OFFSETS,
@@ -196,15 +197,15 @@ def test_optimiser_kernels_match_numpy_twins():
     for H in _hessians(rng, 30):
         g = rng.normal(size=6) * 100.0
         ref, lam_ref = _newton_direction(g, H)
-        step, lam_rel, nt, nr = S.newton_direction(g, H, 0.0)
+        step, lam_rel, nt, nr = ST.newton_direction(g, H, 0.0)
         assert np.allclose(step, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
         assert lam_rel == pytest.approx(lam_ref, rel=1e-9, abs=1e-15)
         assert nt == pytest.approx(np.linalg.norm(step[:3])) and nr == pytest.approx(np.linalg.norm(step[3:]))
         if lam_ref > 0:
             remapped = _remap_degenerate(ref, g, H, 0.05)
-            step, *_ = S.newton_direction(g, H, 0.05)
+            step, *_ = ST.newton_direction(g, H, 0.05)
             assert np.allclose(step, remapped, rtol=1e-8, atol=1e-10 * np.abs(remapped).max())
-        cov, rt, rr, d, ok = S.information(H)
+        cov, rt, rr, d, ok = ST.information(H)
         cov_r, rt_r, rr_r, d_r, ok_r = REF.information_ref(H)
         assert ok == ok_r
         if ok:
@@ -214,7 +215,7 @@ def test_optimiser_kernels_match_numpy_twins():
             assert np.allclose(d, d_r, atol=1e-7)
     T = T_from_xyzrpy(1.0, -2.0, 0.5, 0.1, -0.2, 0.3)
     for delta in (np.zeros(6), np.full(6, 1e-14), rng.normal(size=6) * 0.1):
-        assert np.allclose(S.apply_delta(T, delta), _apply(T, delta), rtol=0, atol=1e-15)
+        assert np.allclose(ST.apply_delta(T, delta), _apply(T, delta), rtol=0, atol=1e-15)
 
 
 def test_gaussians_match_direct_computation():

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from v2imap.core.config import to_dict
 from v2imap.core.errors import OutputExistsError, RegistrationError, UsageError
 from v2imap.io.flat_binary import parse_bin_fields
 from v2imap.maps.ndt import NdtConfig
@@ -190,8 +191,6 @@ def _write_outputs(config: RegisterConfig, report: dict, aligned_scan) -> None:
 
 
 def _report(config: RegisterConfig, reg: CloudRegistration) -> dict:
-    from v2imap.core.config import to_dict
-
     result = reg.result
     d = result.to_dict()
     return {"T_target_source": d.pop("T_target_source"), "converged": d.pop("converged"),

@@ -215,6 +215,20 @@ def carve(cen, skip, R, t, img, el_min, el_res, az_res, voxel, margin, margin_pe
     return out
 
 
+@njit(cache=True, inline="always")
+def _voxel_seen(i, sum_xyz, count, R, t, img, r_far, rows_before, el_min, el_res, az_res, voxel,
+                margin, margin_per_m, min_range, max_window):
+    """:func:`_seen_through` for voxel ``i`` of the store, its centroid from its sums (as
+    ``VoxelOccupancy.centroids``) moved by (R, t) into the sensor frame."""
+    c = max(np.float64(count[i]), 1.0)
+    cx, cy, cz = sum_xyz[i, 0] / c, sum_xyz[i, 1] / c, sum_xyz[i, 2] / c
+    x = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz + t[0]
+    y = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz + t[1]
+    z = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz + t[2]
+    return _seen_through(x, y, z, img, r_far, rows_before, el_min, el_res, az_res, voxel, margin,
+                         margin_per_m, min_range, max_window)
+
+
 @njit(cache=True)
 def carve_store(sum_xyz, count, last_hit, n, frame, misses, misses_since_hit, R, t, img, el_min,
                 el_res, az_res, voxel, margin, margin_per_m, min_range, max_window):
@@ -224,15 +238,9 @@ def carve_store(sum_xyz, count, last_hit, n, frame, misses, misses_since_hit, R,
     r_far, rows_before = _image_extent(img)
     carved = 0
     for i in range(n):
-        if last_hit[i] == frame:
-            continue
-        c = max(np.float64(count[i]), 1.0)
-        cx, cy, cz = sum_xyz[i, 0] / c, sum_xyz[i, 1] / c, sum_xyz[i, 2] / c
-        x = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz + t[0]
-        y = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz + t[1]
-        z = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz + t[2]
-        if _seen_through(x, y, z, img, r_far, rows_before, el_min, el_res, az_res, voxel, margin,
-                         margin_per_m, min_range, max_window):
+        if last_hit[i] != frame and _voxel_seen(i, sum_xyz, count, R, t, img, r_far, rows_before,
+                                                el_min, el_res, az_res, voxel, margin,
+                                                margin_per_m, min_range, max_window):
             misses[i] += 1
             misses_since_hit[i] += 1
             carved += 1
@@ -423,3 +431,160 @@ def grid_group_heights(base, gx, gy, gz, voxel, offset, nbits, table_keys, table
                 hsum[g] += mz
                 hsq[g] += mz * mz
     return cnt, hsum, hsq, True
+
+
+# ----------------------------------------------------------------------------------------------
+# carving by blocks: whole blocks of voxels decided at once (the same misses as carve_store)
+
+TILE = 8  # range-image columns per tile of the tiles' maximum range
+
+
+@njit(cache=True)
+def block_index(keys, n, nbits, shift):
+    """The store's first ``n`` voxels grouped by block (``2**shift`` voxels a side): per block
+    its index (voxel index >> shift, offset as the keys) and its voxels, ``vox[start[b]:
+    start[b + 1]]`` in store order."""
+    mask = (1 << nbits) - 1
+    bits = 4
+    while (1 << bits) < 2 * max(n, 1):
+        bits += 1
+    table_keys = np.full(1 << bits, _EMPTY, dtype=np.int64)
+    table_vals = np.full(1 << bits, -1, dtype=np.int64)
+    bkeys = np.empty(max(n, 1), dtype=np.int64)
+    gid = np.empty(n, dtype=np.int64)
+    m = 0
+    for v in range(n):
+        k = keys[v]
+        bk = ((((k >> (2 * nbits)) & mask) >> shift) << (2 * nbits)
+              | (((k >> nbits) & mask) >> shift) << nbits | ((k & mask) >> shift))
+        gid[v], m = _find_or_insert(bk, table_keys, table_vals, bits, m, bkeys)
+    start = np.zeros(m + 1, dtype=np.int64)
+    for v in range(n):
+        start[gid[v] + 1] += 1
+    for b in range(m):
+        start[b + 1] += start[b]
+    fill = start[:m].copy()
+    vox = np.empty(max(n, 1), dtype=np.int64)
+    for v in range(n):
+        vox[fill[gid[v]]] = v
+        fill[gid[v]] += 1
+    bijk = np.empty((m, 3), dtype=np.int64)
+    for b in range(m):
+        bk = bkeys[b]
+        bijk[b, 0] = (bk >> (2 * nbits)) & mask
+        bijk[b, 1] = (bk >> nbits) & mask
+        bijk[b, 2] = bk & mask
+    return start, vox[:n], bijk
+
+
+@njit(cache=True)
+def _tile_max(img, rows_before):
+    """Per image row and ``TILE`` columns the farthest finite range (-inf: none)."""
+    n_el, n_az = img.shape
+    nt = (n_az + TILE - 1) // TILE
+    out = np.full((n_el, nt), -np.inf)
+    for a in range(n_el):
+        if rows_before[a + 1] == rows_before[a]:
+            continue
+        for b in range(n_az):
+            v = img[a, b]
+            if v < np.inf and v > out[a, b // TILE]:
+                out[a, b // TILE] = v
+    return out
+
+
+@njit(cache=True, inline="always")
+def _block_hidden(px, py, pz, h, img, r_far, rows_before, tmax, el_min, el_res, az_res, voxel,
+                  margin, margin_per_m, max_window):
+    """Whether no voxel whose centroid lies within ``h`` of (px, py, pz) (sensor frame) can be
+    seen through: it lies beyond the farthest return, or every return within the union of the
+    voxels' angular footprints (bounded with a row and two columns to spare) is in front of the
+    nearest one's margin. False when undecided (the sensor close to the block)."""
+    n_el, n_az = img.shape
+    d = math.sqrt(px * px + py * py + pz * pz)
+    dh = math.sqrt(px * px + py * py)
+    if d <= 2.0 * h or dh <= 2.0 * h:
+        return False
+    r_min = d - h - 1e-6
+    thr = r_min + margin + margin_per_m * r_min
+    if thr >= r_far:
+        return True
+    alpha = math.asin(h / d)
+    el_c = math.asin(max(-1.0, min(1.0, pz / d)))
+    hb = math.asin(min(1.0, 0.8660254 * voxel / r_min))
+    k_el = min(max_window, int(math.ceil(hb / el_res)) + 1)
+    lo = max(int(math.floor((el_c - alpha - el_min) / el_res)) - 1 - k_el, 0)
+    hi = min(int(math.floor((el_c + alpha - el_min) / el_res)) + 1 + k_el, n_el - 1)
+    if lo > hi or rows_before[hi + 1] == rows_before[lo]:
+        return True
+    el_far = min(abs(el_c) + alpha, 0.5 * math.pi)
+    cos_min = max(math.cos(el_far), 1e-3)
+    k_az = min(max_window, int(math.ceil(hb / (az_res * cos_min))) + 1)
+    beta = math.asin(h / dh)
+    az_c = math.atan2(py, px) + math.pi
+    c_lo = int(math.floor((az_c - beta) / az_res)) - 2 - k_az
+    c_hi = int(math.floor((az_c + beta) / az_res)) + 2 + k_az
+    nt = tmax.shape[1]
+    far = -np.inf
+    if c_hi - c_lo + 1 >= n_az:
+        t_lo, t_hi, wrap = 0, nt - 1, False
+    else:
+        a, b = c_lo % n_az, c_hi % n_az
+        t_lo, t_hi, wrap = a // TILE, b // TILE, a > b
+    for rr in range(lo, hi + 1):
+        if rows_before[rr + 1] == rows_before[rr]:
+            continue
+        if wrap:
+            for tt in range(t_lo, nt):
+                far = max(far, tmax[rr, tt])
+            for tt in range(0, t_hi + 1):
+                far = max(far, tmax[rr, tt])
+        else:
+            for tt in range(t_lo, t_hi + 1):
+                far = max(far, tmax[rr, tt])
+        if far > thr:
+            return False
+    return True
+
+
+@njit(cache=True)
+def carve_blocks(sum_xyz, count, last_hit, n, frame, misses, misses_since_hit, R, t, img,
+                 el_min, el_res, az_res, voxel, margin, margin_per_m, min_range, max_window,
+                 start, vox, bijk, n_indexed, shift, offset):
+    """:func:`carve_store` with the voxels of :func:`block_index` (the first ``n_indexed``)
+    taken block by block: a block that :func:`_block_hidden` decides is skipped whole, the
+    others' voxels are tested one by one, and so are the voxels added since the index; the
+    same misses, counted in place; returns how many, and how many voxels were skipped."""
+    r_far, rows_before = _image_extent(img)
+    tmax = _tile_max(img, rows_before)
+    side = voxel * (1 << shift)
+    h = 0.8660254037844387 * side * (1.0 + 1e-9) + 1e-6
+    carved = 0
+    skipped = 0
+    for b in range(bijk.shape[0]):
+        cx = (np.float64((bijk[b, 0] << shift) - offset) + 0.5 * (1 << shift)) * voxel
+        cy = (np.float64((bijk[b, 1] << shift) - offset) + 0.5 * (1 << shift)) * voxel
+        cz = (np.float64((bijk[b, 2] << shift) - offset) + 0.5 * (1 << shift)) * voxel
+        px = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz + t[0]
+        py = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz + t[1]
+        pz = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz + t[2]
+        if _block_hidden(px, py, pz, h, img, r_far, rows_before, tmax, el_min, el_res, az_res,
+                         voxel, margin, margin_per_m, max_window):
+            skipped += start[b + 1] - start[b]
+            continue
+        for j in range(start[b], start[b + 1]):
+            i = vox[j]
+            if last_hit[i] != frame and _voxel_seen(i, sum_xyz, count, R, t, img, r_far,
+                                                    rows_before, el_min, el_res, az_res, voxel,
+                                                    margin, margin_per_m, min_range, max_window):
+                misses[i] += 1
+                misses_since_hit[i] += 1
+                carved += 1
+    for i in range(n_indexed, n):
+        if last_hit[i] != frame and _voxel_seen(i, sum_xyz, count, R, t, img, r_far, rows_before,
+                                                el_min, el_res, az_res, voxel, margin,
+                                                margin_per_m, min_range, max_window):
+            misses[i] += 1
+            misses_since_hit[i] += 1
+            carved += 1
+    return carved, skipped

@@ -6,7 +6,8 @@ eigen-decomposition (cyclic Jacobi rotations on the 3×3 matrix, to round-off of
 entries, where LAPACK's ``syevd`` costs microseconds per matrix through ``np.linalg.eigh``),
 the regularisation and the inverse; and the surface Gaussians of line voxels from their
 support blocks' sums. The same model, step for step, as the twin; the eigenvectors agree with
-LAPACK's to round-off, so the Gaussians do too, not to the last bit.
+LAPACK's to round-off, so the Gaussians do too, not to the last bit. :func:`derive_level` runs
+the steps of one update in one call (one kernel for a process to load from numba's cache).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from v2imap.maps._kernels import block_sums, flagged_block_ids
 
 # the (a, b) of each column of a voxel's Σ(x - o)(x - o)^T (voxel_gaussians._SXX_PAIRS)
 _PAIR_A = np.array([0, 0, 0, 1, 1, 2], dtype=np.int64)
@@ -204,3 +207,50 @@ def line_surfaces(ids, N, Sw, Q, line_mu, line_lam, line_vec, line_cov, ijk, ori
                           + no[p] * no[q] * w_normal)
         means[i, 0], means[i, 1], means[i, 2] = cx, cy, cz
         valid[i] = 1
+
+
+@njit(cache=True)
+def derive_level(ids, count, sums, sxx, ijk, origin, resolution, min_points, omp,
+                 eigenvalue_ratio, line_ratio, line_support, viewpoint, sin_edge_on,
+                 planar_ratio, sin_in_plane, table_keys, table_vals, means, icov, valid, line):
+    """``VoxelLevel._update_gaussians`` by the kernels, in one call: with the line rule and
+    line support, ``ids`` (distinct) joined by the line voxels of the blocks around them
+    (``_kernels.flagged_block_ids``; the union in ascending order, as ``np.unique``'s), then
+    :func:`derive_gaussians` and, for the line voxels it found, their blocks' sums
+    (``_kernels.block_sums``) and :func:`line_surfaces`."""
+    if line_ratio > 0 and line_support > 0:
+        qijk = np.empty((len(ids), 3), dtype=np.int64)
+        for a in range(len(ids)):
+            for k in range(3):
+                qijk[a, k] = ijk[ids[a], k]
+        around = flagged_block_ids(qijk, table_keys, table_vals, line_support, line)
+        mark = np.zeros(ijk.shape[0], dtype=np.uint8)
+        for a in range(len(ids)):
+            mark[ids[a]] = 1
+        for a in range(len(around)):
+            mark[around[a]] = 1
+        ids = np.empty(int(mark.sum()), dtype=np.int64)
+        c = 0
+        for v in range(len(mark)):
+            if mark[v] != 0:
+                ids[c] = v
+                c += 1
+    m = len(ids)
+    line_mu, line_lam = np.empty((m, 3)), np.empty((m, 3))
+    line_vec, line_cov = np.empty((m, 3, 3)), np.empty((m, 3, 3))
+    line_ids = derive_gaussians(ids, count, sums, sxx, ijk, origin, resolution, min_points, omp,
+                                eigenvalue_ratio, line_ratio, viewpoint, sin_edge_on,
+                                planar_ratio, means, icov, valid, line, line_mu, line_lam,
+                                line_vec, line_cov)
+    nl = len(line_ids)
+    if line_support <= 0 or nl == 0:
+        return
+    qijk = np.empty((nl, 3), dtype=np.int64)
+    for a in range(nl):
+        for k in range(3):
+            qijk[a, k] = ijk[line_ids[a], k]
+    N, Sw, Q = block_sums(qijk, table_keys, table_vals, line_support, ijk, count, sums, sxx,
+                          resolution)
+    line_surfaces(line_ids, N, Sw, Q, line_mu[:nl], line_lam[:nl], line_vec[:nl], line_cov[:nl],
+                  ijk, origin, resolution, eigenvalue_ratio, line_ratio, planar_ratio,
+                  sin_in_plane, viewpoint, sin_edge_on, means, icov, valid)

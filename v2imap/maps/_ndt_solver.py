@@ -176,7 +176,7 @@ def _optimise_level(ev: _Evaluator, T: np.ndarray, opts: NdtConfig, eps_t: float
     Returns (T, iterations, step_converged, failure, H) with H the score Hessian at the last
     iterate (for a converged run: before the final sub-tolerance step, i.e. within the
     epsilons of T; re-evaluating it there would change nothing but the time)."""
-    from v2imap.maps._score_kernels import apply_delta, newton_direction
+    from v2imap.maps._step_kernels import apply_delta, newton_direction
 
     score, g, H, nb = ev.derivatives(T)
     if nb == 0:

@@ -106,7 +106,7 @@ def score_metrics_ref(src, R, t, level, offsets, radius, d1, d2):
 
 
 def information_ref(H):
-    """:func:`~v2imap.maps._score_kernels.information` in numpy: (covariance, translation and
+    """:func:`~v2imap.maps._step_kernels.information` in numpy: (covariance, translation and
     rotation information ratios, least-constrained direction, whether -H has a positive
     eigenvalue)."""
     from v2imap.maps._ndt_solver import _degeneracy

@@ -1,5 +1,5 @@
 """numba kernels of the NDT score: score / gradient / Hessian over a resolution's overlapping
-grids, the health metrics, and the optimiser's small compiled steps.
+grids and the health metrics (the optimiser's small steps are :mod:`v2imap.maps._step_kernels`).
 
 Private: :mod:`v2imap.maps.ndt` is the public API, :mod:`v2imap.maps._reference` the plain
 numpy twin that the tests compare these kernels against. The voxel store they read (hash
@@ -18,9 +18,6 @@ tables, voxel ids, neighbour lists) and its conventions are :mod:`v2imap.maps._k
   from the sum over every grid's neighbours. Their exponentials are ``_exp_neg`` (a
   polynomial, within 4e-16 relative of the exact value) so that the loop over a block's terms
   vectorises.
-* The optimiser's small steps (``newton_direction``, ``apply_delta``, ``information``) are
-  compiled too; their twins are the numpy functions of :mod:`v2imap.maps._ndt_solver` and
-  :mod:`v2imap.maps._reference`.
 """
 
 from __future__ import annotations
@@ -450,118 +447,3 @@ def score_metrics(src, R, t, res, radius, origins, table_start, cell_keys, cell_
         for j in range(6):
             tot[j] += part[c, j]
     return tot[0], tot[1], int(tot[2]), tot[3], tot[4], int(tot[5])
-
-
-@njit(cache=True)
-def newton_direction(g, H, remap_ratio):
-    """The Newton step of the optimiser, ``_ndt_solver._newton_direction`` then (for
-    ``remap_ratio`` > 0 and a positive definite -H) ``_ndt_solver._remap_degenerate``, in
-    one call: (step (6,), smallest eigenvalue of -H relative to its largest, |step τ| (m),
-    |step ω| (rad))."""
-    Hf = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            Hf[i, j] = 0.5 * (-H[i, j] - H[j, i])
-    lam, V = np.linalg.eigh(Hf)
-    top = max(np.max(np.abs(lam)), 1e-300)
-    # indefinite or singular directions: |λ| with a floor (a descent direction always)
-    proj = V.T @ g
-    for i in range(6):
-        proj[i] /= max(abs(lam[i]), 1e-9 * top)
-    step = V @ proj
-    lam_rel = lam[0] / top
-    if remap_ratio > 0 and lam_rel > 0:
-        step = _remap(step, Hf, remap_ratio)
-    nt = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
-    nr = np.sqrt(step[3] * step[3] + step[4] * step[4] + step[5] * step[5])
-    return step, lam_rel, nt, nr
-
-
-@njit(cache=True)
-def _remap(step, Hf, ratio):
-    """``_ndt_solver._remap_degenerate`` of a step, given -H symmetrised (``Hf``)."""
-    A = np.ascontiguousarray(Hf[:3, :3])
-    B = np.ascontiguousarray(Hf[:3, 3:])
-    C = np.ascontiguousarray(Hf[3:, 3:])
-    try:
-        Cinv_Bt = np.linalg.solve(C, np.ascontiguousarray(B.T))
-    except Exception:  # noqa: BLE001 - numba raises a plain exception for a singular C
-        return step
-    S = A - B @ Cinv_Bt
-    lt, Vt = np.linalg.eigh(0.5 * (S + S.T))
-    if lt[2] <= 0 or lt[0] <= 0:
-        return step
-    out = step.copy()
-    for i in range(3):
-        if lt[i] / lt[2] >= ratio:
-            break
-        d = np.empty(6)
-        d[:3] = Vt[:, i]
-        d[3:] = -(Cinv_Bt @ np.ascontiguousarray(Vt[:, i]))
-        Hd = Hf @ d
-        dHd = d @ Hd
-        if dHd > 0:
-            out = out - d * ((Hd @ out) / dHd)
-    return out
-
-
-@njit(cache=True)
-def apply_delta(T, delta):
-    """``[Exp(ω) R, t + τ]`` of pose ``T`` (4, 4) and ``delta = (τ, ω)``
-    (``_ndt_solver._apply``)."""
-    w0, w1, w2 = delta[3], delta[4], delta[5]
-    a = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    K = np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
-    E = np.eye(3) + K
-    if a >= 1e-12:
-        E = np.eye(3) + (np.sin(a) / a) * K + ((1.0 - np.cos(a)) / (a * a)) * (K @ K)
-    out = np.eye(4)
-    out[:3, :3] = E @ np.ascontiguousarray(T[:3, :3])
-    for i in range(3):
-        out[i, 3] = T[i, 3] + delta[i]
-    return out
-
-
-@njit(cache=True)
-def information(H):
-    """The Laplace covariance and the degeneracy figures of a score Hessian ``H`` (6, 6):
-    ``ndt._information`` with ``_ndt_solver._degeneracy`` in one call.
-
-    Returns (covariance (6, 6), translation information ratio, rotation information ratio,
-    least-constrained direction (6,), whether -H has a positive eigenvalue at all; without
-    one the rest is meaningless)."""
-    Hf = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            Hf[i, j] = -0.5 * (H[i, j] + H[j, i])
-    lam, V = np.linalg.eigh(Hf)
-    if not lam[5] > 0:
-        return np.full((6, 6), np.nan), 0.0, 0.0, np.zeros(6), False
-    top = max(np.max(np.abs(lam)), 1e-300)
-    W = V.copy()
-    for k in range(6):
-        W[:, k] *= 1.0 / max(lam[k], 1e-9 * top)
-    cov = W @ np.ascontiguousarray(V.T)
-    A = np.ascontiguousarray(Hf[:3, :3])
-    B = np.ascontiguousarray(Hf[:3, 3:])
-    C = np.ascontiguousarray(Hf[3:, 3:])
-    Bt = np.ascontiguousarray(B.T)
-    try:
-        CiBt = np.linalg.solve(C, Bt)
-        AiB = np.linalg.solve(A, B)
-    except Exception:  # noqa: BLE001 - numba raises a plain exception for a singular block
-        return cov, 0.0, 0.0, np.zeros(6), True
-    St = A - B @ CiBt
-    Sr = C - Bt @ AiB
-    lt, Vt = np.linalg.eigh(0.5 * (St + St.T))
-    lr = np.linalg.eigvalsh(0.5 * (Sr + Sr.T))
-    ratio_t = max(lt[0], 0.0) / lt[2] if lt[2] > 0 else 0.0
-    ratio_r = max(lr[0], 0.0) / lr[2] if lr[2] > 0 else 0.0
-    v = np.ascontiguousarray(Vt[:, 0])
-    direction = np.empty(6)
-    direction[:3] = v
-    direction[3:] = -np.linalg.solve(C, Bt @ v)
-    direction /= max(np.sqrt(np.sum(direction * direction)), 1e-300)
-    if direction[np.argmax(np.abs(direction))] < 0:
-        direction = -direction
-    return cov, ratio_t, ratio_r, direction, True

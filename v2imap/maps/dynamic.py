@@ -40,6 +40,9 @@ _BITS = 21
 _OFFSET = 1 << (_BITS - 1)  # keys cover +-2^20 voxels around the local origin
 _MASK = (1 << _BITS) - 1
 _EMPTY = np.int64(-1)
+_BLOCK_SHIFT = 3  # carving decides blocks of 8 x 8 x 8 voxels at once where it can...
+_BLOCK_MIN_SKIPPED = 0.15  # ...while they skip at least this share of the voxels
+_BLOCK_RETRY = 16
 
 
 @dataclass(frozen=True)
@@ -248,6 +251,10 @@ class VoxelOccupancy:
         self._table_keys = np.full(1 << self._table_bits, _EMPTY, dtype=np.int64)
         self._table_vals = np.full(1 << self._table_bits, -1, dtype=np.int64)
         self._index: dict[int, int] = {}  # numpy backend only
+        # numba backend: the voxels by block for carving (start, voxels, block indices, how
+        # many voxels it holds), rebuilt when enough voxels were added since
+        self._blocks: tuple | None = None
+        self._plain_carves = 0  # carves left before the blocks are tried again
 
     # -- storage -------------------------------------------------------------------------------
     def _alloc(self, capacity: int) -> None:
@@ -446,20 +453,44 @@ class VoxelOccupancy:
         from v2imap.core.geometry import invert_T
 
         if self.backend == "numba":
-            # one pass over the store's own arrays: no centroid, skip or mask arrays per frame
+            # one pass over the store's own arrays (no centroid, skip or mask arrays per frame),
+            # block by block: a block beyond the farthest return, outside the image's rows or
+            # behind returns nearer than all of it is skipped whole (the same misses as testing
+            # its voxels)
+            # (a store mostly in view, a static sensor's, is cheaper tested voxel by voxel:
+            # the blocks are tried again every _BLOCK_RETRY frames)
             T = invert_T(T_map_sensor)
-            return int(_kernels().carve_store(
-                self.sum_xyz, self.count, self.last_hit, self.n, int(frame), self.misses,
-                self.misses_since_hit, np.ascontiguousarray(T[:3, :3], dtype=np.float64),
-                np.ascontiguousarray(T[:3, 3], dtype=np.float64), img, el_min,
-                math.radians(options.el_res_deg), math.radians(options.az_res_deg), self.voxel,
-                options.margin_m, options.margin_per_m, options.min_range_m, options.max_window))
+            args = (self.sum_xyz, self.count, self.last_hit, self.n, int(frame), self.misses,
+                    self.misses_since_hit, np.ascontiguousarray(T[:3, :3], dtype=np.float64),
+                    np.ascontiguousarray(T[:3, 3], dtype=np.float64), img, el_min,
+                    math.radians(options.el_res_deg), math.radians(options.az_res_deg),
+                    self.voxel, options.margin_m, options.margin_per_m, options.min_range_m,
+                    options.max_window)
+            if self._plain_carves > 0:
+                self._plain_carves -= 1
+                return int(_kernels().carve_store(*args))
+            start, vox, bijk, n_indexed = self._carve_blocks()
+            carved, skipped = _kernels().carve_blocks(*args, start, vox, bijk, n_indexed,
+                                                      _BLOCK_SHIFT, _OFFSET)
+            if skipped < _BLOCK_MIN_SKIPPED * self.n:
+                self._plain_carves = _BLOCK_RETRY
+            return int(carved)
         skip = self.last_hit[: self.n] == frame
         miss = carve_misses(self.centroids(), invert_T(T_map_sensor), img, el_min,
                             voxel=self.voxel, options=options, skip=skip, backend=self.backend)
         self.misses[: self.n][miss] += 1
         self.misses_since_hit[: self.n][miss] += 1
         return int(miss.sum())
+
+    def _carve_blocks(self) -> tuple:
+        """The block index of the voxels (``_dynamic_kernels.block_index``), rebuilt once more
+        than an eighth of the store (at least 8192 voxels) was added since: the voxels added
+        since (near the sensor, mostly in view anyway) are tested one by one."""
+        b = self._blocks
+        if b is None or self.n - b[3] > max(8192, self.n >> 3):
+            start, vox, bijk = _kernels().block_index(self.keys, self.n, _BITS, _BLOCK_SHIFT)
+            b = self._blocks = (start, vox, bijk, self.n)
+        return b
 
     # -- results -------------------------------------------------------------------------------
     def centroids(self) -> np.ndarray:

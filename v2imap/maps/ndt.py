@@ -417,8 +417,8 @@ def _run_levels(src: np.ndarray, T0: np.ndarray, levels: list[float], lvls: list
 def _information(H: np.ndarray, nb: int) -> tuple[np.ndarray, float, float, np.ndarray]:
     """Covariance (6, 6), translation and rotation information ratios and the least-constrained
     direction from the score Hessian (NaN covariance when there is no information at all):
-    ``_score_kernels.information`` (its twin: ``_reference.information_ref``)."""
-    from v2imap.maps._score_kernels import information
+    ``_step_kernels.information`` (its twin: ``_reference.information_ref``)."""
+    from v2imap.maps._step_kernels import information
 
     if nb == 0:  # no information at all (no overlap)
         return np.full((6, 6), np.nan), 0.0, 0.0, np.zeros(6)

@@ -19,6 +19,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from v2imap.core.errors import RegistrationError, UsageError
+from v2imap.core.scan import Scan
+from v2imap.filters import voxel_grid
+
+# the kernel modules every registration calls (NdtMap.build, ndt_align) import with this
+# module rather than on a registration's first call; a kernel itself still loads from numba's
+# cache on its first call only
+from v2imap.maps import _gaussian_kernels, _score_kernels, _step_kernels  # noqa: F401
 from v2imap.maps.ndt import MIN_SOURCE_POINTS, NdtConfig, NdtMap, RegistrationResult, ndt_align
 from v2imap.maps.ndt_map import _check_points
 
@@ -238,9 +245,6 @@ def register_clouds(source_xyz: np.ndarray, target_xyz: np.ndarray, *,
     RegistrationError
         Either cloud has fewer than ``MIN_SOURCE_POINTS`` points.
     """
-    from v2imap.core.scan import Scan
-    from v2imap.filters import voxel_grid
-
     opts = ndt or NdtConfig()
     src = _check_points(source_xyz, "source cloud")
     tgt = _check_points(target_xyz, "target cloud")

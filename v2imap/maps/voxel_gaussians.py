@@ -277,8 +277,16 @@ class VoxelLevel:
 
     def _add_sums(self, ijk: np.ndarray, n: np.ndarray, s: np.ndarray, sxx: np.ndarray) -> np.ndarray:
         self._reserve(len(ijk))
-        ids, next_id = K.insert_voxels(self.table_keys, self.table_vals,
-                                       np.ascontiguousarray(ijk), self.n_voxels)
+        if self.n_voxels == 0:
+            # an empty level: the voxels (distinct) take ids 0..m-1 in order, and the table
+            # that inserting them one by one builds is the one rehash builds (same probes)
+            ids, next_id = np.arange(len(ijk), dtype=np.int64), len(ijk)
+            self.ijk[: len(ijk)] = ijk
+            self.table_keys, self.table_vals = K.rehash(self.ijk, len(ijk),
+                                                        self.table_keys.shape[0])
+        else:
+            ids, next_id = K.insert_voxels(self.table_keys, self.table_vals,
+                                           np.ascontiguousarray(ijk), self.n_voxels)
         fresh = ids >= self.n_voxels
         self.ijk[ids[fresh]] = ijk[fresh]
         self.n_voxels = int(next_id)
@@ -291,15 +299,15 @@ class VoxelLevel:
 
     def _update_gaussians(self, ids: np.ndarray) -> None:
         """Derive the Gaussians of the voxels ``ids`` (distinct) from their sums."""
+        if self.backend == "numba":
+            self._derive_kernels(ids)
+            return
         if self.line_ratio > 0 and self.line_support > 0:
             # a line voxel's Gaussian depends on its block: recompute the line voxels of the
             # blocks around ids too (any other voxel's Gaussian depends on its own sums only)
             around = K.flagged_block_ids(np.ascontiguousarray(self.ijk[ids]), self.table_keys,
                                          self.table_vals, self.line_support, self._line)
             ids = np.unique(np.concatenate([ids, around]))
-        if self.backend == "numba":
-            self._derive_kernels(ids)
-            return
         n = self.count[ids].astype(float)
         s = self.sum[ids]
         q = self.sxx[ids]
@@ -338,32 +346,19 @@ class VoxelLevel:
             self._line_surfaces(ids[line], mu[line], lam[line], vec[line], S[line])
 
     def _derive_kernels(self, ids: np.ndarray) -> None:
-        """:meth:`_update_gaussians` (after its block step) by the kernels: the same steps."""
+        """:meth:`_update_gaussians` by the kernels: the same steps, in one kernel call
+        (``_gaussian_kernels.derive_level``)."""
         from v2imap.maps import _gaussian_kernels as G
 
-        m = len(ids)
-        line_mu, line_lam = np.empty((m, 3)), np.empty((m, 3))
-        line_vec, line_cov = np.empty((m, 3, 3)), np.empty((m, 3, 3))
         edge_on = self.viewpoint is not None and self.edge_on_deg > 0
         sin_edge = float(np.sin(np.radians(self.edge_on_deg))) if edge_on else 0.0
-        view = self.viewpoint if edge_on else np.zeros(3)
-        ids = np.ascontiguousarray(ids, dtype=np.int64)
-        line_ids = G.derive_gaussians(
-            ids, self.count, self.sum, self.sxx, self.ijk, self.origin, self.resolution,
-            self.min_points_per_voxel, self.covariance_model == "ndt_omp", self.eigenvalue_ratio,
-            self.line_ratio, view, sin_edge, PLANAR_RATIO, self._means, self._icov, self._valid,
-            self._line, line_mu, line_lam, line_vec, line_cov)
-        nl = len(line_ids)
-        if self.line_support <= 0 or nl == 0:
-            return
-        N, Sw, Q = K.block_sums(np.ascontiguousarray(self.ijk[line_ids]), self.table_keys,
-                                self.table_vals, self.line_support, self.ijk, self.count,
-                                self.sum, self.sxx, self.resolution)
-        G.line_surfaces(line_ids, N, Sw, Q, line_mu[:nl], line_lam[:nl], line_vec[:nl],
-                        line_cov[:nl], self.ijk, self.origin, self.resolution,
-                        self.eigenvalue_ratio, self.line_ratio, PLANAR_RATIO,
-                        float(np.sin(np.radians(LINE_IN_PLANE_DEG))), view, sin_edge,
-                        self._means, self._icov, self._valid)
+        G.derive_level(
+            np.ascontiguousarray(ids, dtype=np.int64), self.count, self.sum, self.sxx, self.ijk,
+            self.origin, self.resolution, self.min_points_per_voxel,
+            self.covariance_model == "ndt_omp", self.eigenvalue_ratio, self.line_ratio,
+            self.line_support, self.viewpoint if edge_on else np.zeros(3), sin_edge,
+            PLANAR_RATIO, float(np.sin(np.radians(LINE_IN_PLANE_DEG))), self.table_keys,
+            self.table_vals, self._means, self._icov, self._valid, self._line)
 
     def _line_surfaces(self, ids: np.ndarray, mu: np.ndarray, lam: np.ndarray, vec: np.ndarray,
                        S: np.ndarray) -> None:

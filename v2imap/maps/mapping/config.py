@@ -93,6 +93,12 @@ class MapNdtConfig:
     resolution: float = 1.0
     #: coarser cells (m) run first for a moving sensor; multiples of ``resolution``
     coarse_to_fine: tuple[float, ...] = (2.0,)
+    #: ...for a frame whose input's previous frame was skipped, is still finding its motion,
+    #: or ended farther than this (m, deg) from its prediction; a prediction closer than that
+    #: (constant velocity over 0.1 s: millimetres) lies well inside the finest cell's basin.
+    #: None: always
+    coarse_min_jump_m: float | None = 0.05
+    coarse_min_jump_deg: float | None = 0.5
     #: a static sensor's prediction is within millimetres: no coarse level needed
     static_coarse_to_fine: tuple[float, ...] = ()
     #: the first frame of a later input starts from a rough pose: search wider
@@ -112,6 +118,8 @@ class MapNdtConfig:
     def __post_init__(self) -> None:
         _positive(self.resolution, "ndt.resolution")
         _positive(self.max_cell_ratio, "ndt.max_cell_ratio", "times the median range")
+        _positive(self.coarse_min_jump_m, "ndt.coarse_min_jump_m")
+        _positive(self.coarse_min_jump_deg, "ndt.coarse_min_jump_deg", "degrees")
         if self.structure_planar not in STRUCTURE_PLANAR:
             raise UsageError(f"ndt.structure_planar must be one of {', '.join(STRUCTURE_PLANAR)}, "
                              f"got {self.structure_planar!r}", field="ndt.structure_planar")
@@ -191,6 +199,10 @@ class DeskewConfig:
     a few frames it averages out). ``refine``: de-skew again with the motion the registration
     found; ``bootstrap_rounds``: de-skew / register rounds while the first motion is being
     found (both sweeps smeared). ``planar``: roll and pitch rates dropped (ground vehicles).
+    ``refine_min_shift_m``: once the motion is known, a frame de-skewed again is registered
+    again only when that moved some point of the sweep by more than this (bounded from the
+    two twists, the sweep's duration and its farthest point); below it the frame keeps its
+    first registration, and the map takes the points de-skewed again (0 = always again).
     """
 
     enabled: bool = True
@@ -198,6 +210,12 @@ class DeskewConfig:
     planar: bool = True
     window: int = 5
     bootstrap_rounds: int = 3
+    refine_min_shift_m: float = 0.002
+
+    def __post_init__(self) -> None:
+        if not (self.refine_min_shift_m >= 0 and math.isfinite(self.refine_min_shift_m)):
+            raise UsageError(f"deskew.refine_min_shift_m must be 0 or a positive number of metres, "
+                             f"got {self.refine_min_shift_m}", field="deskew.refine_min_shift_m")
 
 
 @dataclass(frozen=True)

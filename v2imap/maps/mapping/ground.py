@@ -21,12 +21,17 @@ import math
 
 import numpy as np
 
+from v2imap.core.geometry import exp_se3
 from v2imap.core.pointcloud import fit_height_plane
 from v2imap.maps.dynamic import VoxelOccupancy
 from v2imap.maps.mapping.config import GroundConfig
 from v2imap.maps.mapping.motion import pose_delta, to_local
 
 __all__ = ["ground_mask", "level_on_ground"]
+
+# the levelling step is repeated once after a first correction of at least this
+_REPEAT_M = 5e-3
+_REPEAT_DEG = 0.02
 
 
 def ground_mask(points_xyz: np.ndarray, *, cell: float = 2.0, tolerance: float = 0.25,
@@ -70,8 +75,9 @@ def level_on_ground(pts_sensor: np.ndarray, T_local_sensor: np.ndarray, occupanc
                     config: GroundConfig) -> np.ndarray:
     """The frame's pose levelled on the map's ground (see the module docstring).
 
-    The step is repeated once: which columns count as the same ground depends on the pose, so
-    a start a few centimetres or 0.1 deg off needs a second look.
+    The step is repeated once after a correction of 5 mm or 0.02 deg or more: which columns
+    count as the same ground depends on the pose, so a start a few centimetres or 0.1 deg off
+    needs a second look.
 
     Parameters
     ----------
@@ -97,7 +103,9 @@ def level_on_ground(pts_sensor: np.ndarray, T_local_sensor: np.ndarray, occupanc
     if T1 is T:
         return T
     d_m, d_deg = pose_delta(T, T1)
-    if d_m < 1e-3 and d_deg < 2e-3:
+    # after a step of millimetres the columns are the same ground: a second step moves the
+    # pose by micrometres (measured on the simulated drives: under 0.1 mm, 0.001 deg)
+    if d_m < _REPEAT_M and d_deg < _REPEAT_DEG:
         return T1
     return _ground_step(ground, T1, occupancy, config)
 
@@ -147,8 +155,6 @@ def _map_columns(occ: VoxelOccupancy, col_ij: np.ndarray, fz: np.ndarray, cell: 
 def _tilt_and_lift(coef: np.ndarray, c0: np.ndarray, config: GroundConfig) -> np.ndarray | None:
     """The correction ``C`` (applied as ``C @ T``) of the offset plane ``dz = a x + b y + c``
     about the sensor position ``c0``; None when it is too large to be the same surface."""
-    from scipy.spatial.transform import Rotation
-
     a, b, c = (float(t) for t in coef)
     # a point p moves by theta x (p - c0): dz = theta_x (y - y0) - theta_y (x - x0)
     theta = np.array([b, -a, 0.0])
@@ -156,7 +162,7 @@ def _tilt_and_lift(coef: np.ndarray, c0: np.ndarray, config: GroundConfig) -> np
     lift = a * c0[0] + b * c0[1] + c
     if ang > math.radians(config.max_correction_deg) or abs(lift) > config.max_shift_m:
         return None
-    Rc = Rotation.from_rotvec(theta).as_matrix()
+    Rc = exp_se3(np.concatenate([np.zeros(3), theta]))[:3, :3]  # scipy's from_rotvec
     C = np.eye(4)
     C[:3, :3] = Rc
     C[:3, 3] = c0 - Rc @ c0 + np.array([0.0, 0.0, lift])

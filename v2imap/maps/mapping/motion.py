@@ -17,8 +17,8 @@ import numpy as np
 
 from v2imap.core.geometry import exp_se3, invert_T, log_se3, rotation_angle_deg
 
-__all__ = ["Segment", "predict", "sweep_twist", "deskew_twist", "combine_planar", "pose_delta",
-           "to_local", "stride"]
+__all__ = ["Segment", "predict", "sweep_twist", "deskew_twist", "deskew_shift", "combine_planar",
+           "pose_delta", "to_local", "stride"]
 
 
 @dataclass
@@ -94,16 +94,32 @@ def deskew_twist(twist: np.ndarray, planar: bool) -> np.ndarray:
     return out
 
 
-def combine_planar(T_xy: np.ndarray, T_z: np.ndarray) -> np.ndarray:
-    """x, y and heading of ``T_xy`` with height, roll and pitch of ``T_z`` ((4, 4) each)."""
-    from scipy.spatial.transform import Rotation
+def deskew_shift(points_xyz: np.ndarray, time_offset_ns: np.ndarray, twist_a: np.ndarray,
+                 twist_b: np.ndarray, planar: bool) -> float:
+    """A bound (m) on how far de-skewing a sweep with ``twist_b`` instead of ``twist_a`` (as
+    :func:`deskew_twist` uses them) moves any of its points: ``(|dv| + |dw| r) tau`` over its
+    largest time offset ``tau`` and farthest point ``r`` (a rotation moves a point by at most
+    the change of its rotation vector times the point's range)."""
+    d = deskew_twist(twist_b, planar) - deskew_twist(twist_a, planar)
+    tau = float(np.abs(time_offset_ns).max()) * 1e-9 if len(time_offset_ns) else 0.0
+    r = float(np.sqrt(np.max(np.einsum("ij,ij->i", points_xyz, points_xyz)))) if len(points_xyz) else 0.0
+    return (float(np.linalg.norm(d[:3])) + float(np.linalg.norm(d[3:])) * r) * tau
 
-    ypr_xy = Rotation.from_matrix(T_xy[:3, :3]).as_euler("ZYX")
-    ypr_z = Rotation.from_matrix(T_z[:3, :3]).as_euler("ZYX")
-    out = np.eye(4)
-    out[:3, :3] = Rotation.from_euler("ZYX", [ypr_xy[0], ypr_z[1], ypr_z[2]]).as_matrix()
-    out[:3, 3] = [T_xy[0, 3], T_xy[1, 3], T_z[2, 3]]
-    return out
+
+def combine_planar(T_xy: np.ndarray, T_z: np.ndarray) -> np.ndarray:
+    """x, y and heading of ``T_xy`` with height, roll and pitch of ``T_z`` ((4, 4) each): the
+    ZYX Euler angles (yaw of the one, pitch and roll of the other), on Python floats."""
+    a, b = T_xy[:3, :3].tolist(), T_z[:3, :3].tolist()
+    yaw = math.atan2(a[1][0], a[0][0])
+    pitch = math.atan2(-b[2][0], math.hypot(b[2][1], b[2][2]))
+    roll = math.atan2(b[2][1], b[2][2])
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cr, sr = math.cos(roll), math.sin(roll)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr, T_xy[0, 3]],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr, T_xy[1, 3]],
+                     [-sp, cp * sr, cp * cr, T_z[2, 3]],
+                     [0.0, 0.0, 0.0, 1.0]])
 
 
 def pose_delta(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:

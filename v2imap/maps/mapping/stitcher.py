@@ -50,6 +50,7 @@ from v2imap.maps.mapping.ground import level_on_ground
 from v2imap.maps.mapping.keyframes import decide_mode, is_keyframe
 from v2imap.maps.mapping.motion import (
     Segment,
+    deskew_shift,
     deskew_twist,
     pose_delta,
     predict,
@@ -324,12 +325,14 @@ class MapBuilder:
         dcfg = self.config.deskew
         can_deskew = self._can_deskew(scan, seg)
         pts = scan.points_xyz
+        tw_used = None
         if can_deskew and twist is not None:
             tw_d = sweep_twist(seg, dcfg.window)
-            pts = self._deskewed(scan, twist if tw_d is None else tw_d)
+            tw_used = twist if tw_d is None else tw_d
+            pts = self._deskewed(scan, tw_used)
         if not seg.last:
             return self.aligner.align_entry(pts, T_pred), pts, twist
-        res = self._align(pts, T_pred, seg, coarse=True,
+        res = self._align(pts, T_pred, seg, coarse=self._coarse_needed(seg, pending),
                           planar_from_structure=self._structure_planar(pending))
         if not (can_deskew and usable(res)):
             return res, pts, twist
@@ -340,6 +343,10 @@ class MapBuilder:
             if pending is not None and pending["is_reference"]:
                 self._reseed(pending, twist)
             pts = self._deskewed(scan, twist)
+            if (pending is None and tw_used is not None
+                    and deskew_shift(scan.points_xyz, scan.fields["time_offset_ns"], tw_used,
+                                     twist, dcfg.planar) < dcfg.refine_min_shift_m):
+                break  # the registration would see the same points to within the bound
             sp = self._structure_planar(pending)
             res2 = self._align(pts, res.T_target_source, seg, coarse=False,
                                ground_first=pending is not None or sp, planar_from_structure=sp)
@@ -348,6 +355,20 @@ class MapBuilder:
                 break
             res = res2
         return res, pts, twist
+
+    def _coarse_needed(self, seg: Segment, pending: dict[str, Any] | None) -> bool:
+        """Whether a moving sensor's frame runs the coarse NDT levels: unless the input's
+        previous frame was kept within ``ndt.coarse_min_jump_m`` / ``_deg`` of its prediction
+        (and the motion is known)."""
+        n = self.config.ndt
+        if pending is not None or n.coarse_min_jump_m is None or n.coarse_min_jump_deg is None:
+            return True
+        prev = self.rows[-1] if self.rows else None
+        if (prev is None or prev["input"] != seg.index or prev["status"] != "kept"
+                or "jump_m" not in prev):
+            return True
+        return not (prev["jump_m"] <= n.coarse_min_jump_m
+                    and prev["jump_deg"] <= n.coarse_min_jump_deg)
 
     def _ground_reference(self, pending: dict[str, Any] | None,
                           twist: np.ndarray | None) -> VoxelOccupancy:
