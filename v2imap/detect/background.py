@@ -38,7 +38,7 @@ from v2imap.core.errors import UsageError
 from v2imap.core.geometry import invert_T, transform_points
 from v2imap.detect.background_config import DEFAULT_CONFIG, BackgroundConfig
 from v2imap.detect.background_model import BackgroundModel
-from v2imap.detect.boxfit import VEHICLES, inside_box, static_vehicle
+from v2imap.detect.boxfit import VEHICLES, points_over_top, static_vehicle
 from v2imap.detect.cluster_boxes import cluster_boxes
 from v2imap.detect.free_space import FreeSpace, opaque_body
 from v2imap.detect.sparse import align_sparse_boxes, drop_static_duplicates, refit_sparse
@@ -184,11 +184,7 @@ def _found_boxes(pm: np.ndarray, ground: np.ndarray, model: BackgroundModel, sen
 def _roofed(box: Box3D, points: np.ndarray, gap: float, min_points: int = 3) -> bool:
     """Whether at least ``min_points`` of ``points`` (level frame) lie over ``box``'s footprint
     (shrunk by 0.1 m) from 0.15 m (clear of its own top's fit error) to ``gap`` above its top."""
-    top = box.center_xyz[2] + box.size_lwh[2] / 2
-    near = (points[:, 2] > top + 0.15) & (points[:, 2] <= top + gap)
-    if np.count_nonzero(near) < min_points:
-        return False
-    return int(np.count_nonzero(inside_box(box, points[near, :2], -0.1))) >= min_points
+    return points_over_top(box, points, 0.15, gap) >= min_points
 
 
 class _Evidence:

@@ -18,7 +18,7 @@ from v2imap.detect.background_config import BackgroundConfig
 from v2imap.detect.free_space import FreeSpace
 
 __all__ = ["ClassPrior", "CLASS_PRIORS", "VEHICLES", "MAX_VISIBLE", "fit_lshape", "classify_size",
-           "box_from_cluster", "static_vehicle", "cabin_profile", "inside_box"]
+           "box_from_cluster", "static_vehicle", "cabin_profile", "inside_box", "points_over_top"]
 
 
 @dataclass(frozen=True)
@@ -380,6 +380,16 @@ def inside_box(box: Box3D, pts_xy: np.ndarray, margin: float) -> np.ndarray:
     u = d[:, 0] * c + d[:, 1] * s
     v = -d[:, 0] * s + d[:, 1] * c
     return (np.abs(u) <= box.size_lwh[0] / 2 + margin) & (np.abs(v) <= box.size_lwh[1] / 2 + margin)
+
+
+def points_over_top(box: Box3D, points: np.ndarray, low: float, high: float) -> int:
+    """How many ``points`` ``(N, 3)`` (z up) lie over ``box``'s footprint shrunk by 0.1 m, from
+    ``low`` to ``high`` (m) above its top: what stands right over a box."""
+    top = box.center_xyz[2] + box.size_lwh[2] / 2
+    near = (points[:, 2] > top + low) & (points[:, 2] <= top + high)
+    if not near.any():
+        return 0
+    return int(np.count_nonzero(inside_box(box, points[near, :2], -0.1)))
 
 
 

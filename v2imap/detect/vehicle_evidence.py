@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from v2imap.core.errors import InputError, ModelError
-from v2imap.detect.boxfit import cabin_profile
+from v2imap.detect.boxfit import cabin_profile, points_over_top
 
 if TYPE_CHECKING:
     from v2imap.core.boxes import Box3D
@@ -127,15 +127,7 @@ def body_features(box: Box3D, pts: np.ndarray, ground_z: float, sensor_xyz: np.n
         free_share = free.fraction(box.center_xyz[:2], box.yaw, float(box.size_lwh[0]),
                                    float(box.size_lwh[1]), ground_z=bottom if rays else None,
                                    height=h if rays else 0.0)
-    over_roof = 0.0
-    if scan is not None and len(scan):
-        box_top = float(box.center_xyz[2] + box.size_lwh[2] / 2)
-        near = (scan[:, 2] > box_top + 0.15) & (scan[:, 2] <= box_top + 2.0)
-        if near.any():
-            q = scan[near, :2] - box.center_xyz[:2]
-            qu, qv = q[:, 0] * c + q[:, 1] * s, -q[:, 0] * s + q[:, 1] * c
-            inside = (np.abs(qu) <= box.size_lwh[0] / 2 - 0.1) & (np.abs(qv) <= box.size_lwh[1] / 2 - 0.1)
-            over_roof = float(np.log1p(np.count_nonzero(inside)))
+    over_roof = float(np.log1p(points_over_top(box, scan, 0.15, 2.0))) if scan is not None else 0.0
     seen_l, seen_w = box.extra.get("visible_lw", (float(np.ptp(u)), float(np.ptp(v))))
     return np.array([
         np.log1p(len(p)), seen_l, seen_w, box.size_lwh[0], box.size_lwh[1], h, rng,
