@@ -135,7 +135,7 @@ PROFILE_STAGES = {
     "NDT alignment (all levels)": (("maps/ndt.py", "ndt_align"),),
     "  NDT scoring kernels": (("maps/_score_kernels.py", "score_derivatives"),
                               ("maps/_score_kernels.py", "score_metrics")),
-    "  NDT neighbour lists": (("maps/_kernels.py", "build_neighbor_lists"),),
+    "  NDT neighbour lists (target arrays)": (("maps/_target_lists.py", "arrays"),),
     "NDT target update (keyframes, rebuilds)": (("mapping/registration.py", "add_keyframe"),
                                                 ("mapping/registration.py", "reset_target")),
     # derived on first use after a change: inside the target update or the alignment

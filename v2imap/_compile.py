@@ -149,9 +149,20 @@ def _detection(tmp: Path) -> None:
     pillarize(pts, cfg)
 
 
+def _plan_rig(tmp: Path) -> None:
+    """``v2imap plan-rig`` on a coarse grid of the built-in intersection, with few and with
+    enough mount poses for the parallel point-count kernel."""
+    from v2imap.cli import main
+
+    for grid in ("6", "1"):
+        main(["-q", "plan-rig", "--extent", "18", "--grid", grid, "--mount", "9,-9", "--no-poles",
+              "--height", "5.5", "--sensor", "VLP-16", "--no-pictures", "-o", str(tmp / f"rig{grid}")])
+
+
 STEPS: tuple[tuple[str, Callable[[Path], None]], ...] = (
     ("registration", _registration),
     ("detection", _detection),
+    ("plan-rig", _plan_rig),
     ("demo stages", _demo),
 )
 

@@ -304,3 +304,85 @@ def build_neighbor_lists(ijk, valid, n, table_keys, table_vals, offsets):
         for k in range(start[c + 1] - j):
             nbr[j + k] = rows[c, k]
     return cell_keys, cell_vals, start, nbr
+
+
+@njit(cache=True)
+def update_cell_lists(ids, ijk, valid, means, icov, table_keys, table_vals, offsets, cell_keys,
+                      cell_vals, base, size, start, gauss, stamp, tick, nc, nl, used, live):
+    """Bring the neighbour lists of the cells around voxels ``ids`` up to date in place: the
+    lists of :func:`build_neighbor_lists`, with each entry's Gaussian gathered (``gauss`` rows:
+    mean, inverse covariance), in the score kernels' layout (``_score_kernels.grid_arrays``).
+
+    One grid's cell table is ``cell_keys[base:base + size]`` / ``cell_vals`` (its cell
+    numbers are global: cell c's entries are ``gauss[start[c]:start[c + 1]]``, and
+    ``start[nc] == nl``). A cell whose list keeps its length is rewritten in place; one whose
+    length changes, or a new cell, takes the next cell number and its entries are appended
+    (the old ones stay, unreferenced, until the caller compacts). A cell left without a valid
+    voxel keeps an empty list. Cells seen in this call are stamped with ``tick`` and not
+    visited again, so a call interrupted for room can be repeated with the same ``tick``.
+
+    Returns (nc, nl, used, live, status): cells and entries in use, occupied table slots,
+    entries referenced by the table; status 0 done, 1 ``start``/``stamp`` or ``gauss`` is
+    full (grow them and call again), 2 the table would pass half full (rebuild it larger)."""
+    nk = offsets.shape[0]
+    mask = size - 1
+    row = np.empty(nk, dtype=np.int64)
+    for a in range(ids.shape[0]):
+        v = ids[a]
+        for k in range(nk):
+            ix = ijk[v, 0] - offsets[k, 0]
+            iy = ijk[v, 1] - offsets[k, 1]
+            iz = ijk[v, 2] - offsets[k, 2]
+            if ix < -_BIAS or ix >= _BIAS or iy < -_BIAS or iy >= _BIAS or iz < -_BIAS or iz >= _BIAS:
+                continue
+            key = _pack(ix, iy, iz)
+            h = _hash(ix, iy, iz, mask)
+            c = -1
+            while True:
+                kk = cell_keys[base + h]
+                if kk == key:
+                    c = cell_vals[base + h]
+                    break
+                if kk == -1:
+                    break
+                h = (h + 1) & mask
+            if c >= 0 and stamp[c] == tick:
+                continue
+            cnt = 0
+            for j in range(nk):
+                u = _lookup(table_keys, table_vals, ix + offsets[j, 0], iy + offsets[j, 1],
+                            iz + offsets[j, 2])
+                if u >= 0 and valid[u] != 0:
+                    row[cnt] = u
+                    cnt += 1
+            old = 0
+            if c < 0:
+                if cnt == 0:
+                    continue
+                if 2 * (used + 1) > size:
+                    return nc, nl, used, live, 2
+            else:
+                old = start[c + 1] - start[c]
+            if c >= 0 and cnt == old:
+                j0 = start[c]
+            else:
+                if nc + 2 > start.shape[0] or nc + 1 > stamp.shape[0] or nl + cnt > gauss.shape[0]:
+                    return nc, nl, used, live, 1
+                if c < 0:
+                    cell_keys[base + h] = key
+                    used += 1
+                j0 = nl
+                c = nc
+                cell_vals[base + h] = c
+                nl += cnt
+                nc += 1
+                start[nc] = nl
+                live += cnt - old
+            stamp[c] = tick
+            for j in range(cnt):
+                u = row[j]
+                for d in range(3):
+                    gauss[j0 + j, d] = means[u, d]
+                for d in range(6):
+                    gauss[j0 + j, 3 + d] = icov[u, d]
+    return nc, nl, used, live, 0

@@ -8,7 +8,6 @@ defines, ``δ = (τ, ω)`` with ``T = [Exp(ω) R, t + τ]``.
 from __future__ import annotations
 
 import math
-import weakref
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -111,24 +110,12 @@ class _Evaluator:
         return float(self.metrics(T)[0])
 
 
-# per first grid's level: {(search, other grids' levels): (their neighbour lists, arrays)}
-_GRID_ARRAYS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 def _grid_arrays(levels: list[VoxelLevel], search: str) -> tuple:
-    """``_score_kernels.grid_arrays`` of these levels' kernel arguments, kept while their neighbour
-    lists stay the same (a level rebuilds them after any change)."""
-    lists = tuple(lvl.neighbor_lists(search) for lvl in levels)
-    per = _GRID_ARRAYS.setdefault(levels[0], {})
-    key = (search, tuple(id(lvl) for lvl in levels[1:]))
-    hit = per.get(key)
-    if hit is not None and all(a is b for a, b in zip(hit[0], lists, strict=True)):
-        return hit[1]
-    from v2imap.maps import _score_kernels as K
+    """The score kernels' grid arguments of these levels (``_score_kernels.grid_arrays``'
+    layout), kept and updated as the levels change (``_target_lists``)."""
+    from v2imap.maps._target_lists import grid_lists_arrays
 
-    arrays = K.grid_arrays([lvl.kernel_args(search) for lvl in levels])
-    per[key] = (lists, arrays)
-    return arrays
+    return grid_lists_arrays(levels, search)
 
 
 def _newton_direction(g: np.ndarray, H: np.ndarray):

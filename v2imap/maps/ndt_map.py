@@ -344,12 +344,18 @@ class NdtMap:
                           options.line_ratio, options.edge_on_deg, options.line_support)
 
     def prepare(self, options: NdtConfig) -> None:
-        """Derive every level ``options`` will use, with its neighbour lists, now, so later
-        alignments do not pay for it (after ``add_points`` the lists are rebuilt on use)."""
-        for r in options.levels():
-            lvl = self.level_for(r, options)
-            lvl.neighbor_lists(options.neighbor_search)
-        r = options.levels()[-1]
-        for m in self.shifted[: options.overlapping_grids - 1]:
-            m.level_for(r, options).neighbor_lists(options.neighbor_search)
+        """Derive every level ``options`` will use, with the score kernels' arrays of its
+        grids (neighbour lists, gathered Gaussians), now, so later alignments do not pay for
+        it (after ``add_points`` they are updated on use, around the changed voxels only)."""
+        from v2imap.maps._target_lists import grid_lists_arrays
 
+        levels = options.levels()
+        for r in levels[:-1]:
+            lvl = self.level_for(r, options)
+            if lvl.num_gaussians:
+                grid_lists_arrays([lvl], options.neighbor_search)
+        # the final level with its other overlapping grids, as ndt_align scores them
+        shifted = [lvl for lvl in (m.level_for(levels[-1], options)
+                                   for m in self.shifted[: options.overlapping_grids - 1])
+                   if lvl.num_gaussians]
+        grid_lists_arrays([self.level_for(levels[-1], options), *shifted], options.neighbor_search)

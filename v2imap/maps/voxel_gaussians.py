@@ -76,6 +76,8 @@ PLANAR_RATIO = 0.1
 # a line voxel takes its support block's plane only if its line lies within this of the plane
 LINE_IN_PLANE_DEG = 10.0
 _SXX_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+# derivations a level's change log keeps (a user further behind rebuilds in full)
+_LOG_ENTRIES = 32
 
 
 def _unique_rows(ijk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -173,6 +175,11 @@ class VoxelLevel:
         self.table_vals = np.full(64, -1, dtype=np.int32)
         self._neighbors: dict[str, tuple] = {}  # search mode -> per-cell neighbour lists
         self._dirty: list[np.ndarray] = []  # ids whose sums changed since the Gaussians were derived
+        # the ids of the voxels each derivation may have changed, newest last (None: any voxel
+        # may have changed), for the score kernels' arrays to follow (``_target_lists``);
+        # _log_base counts the entries dropped from its front
+        self._log: list[np.ndarray | None] = []
+        self._log_base = 0
 
     # -- the Gaussians, derived on first use after a change ------------------------------
     # A voxel's Gaussian is a function of its sums (and, for a line voxel, of its block's), so
@@ -209,13 +216,30 @@ class VoxelLevel:
         # depend on its block (re-deriving one that does not gives the same bits)
         self._line = np.ones(len(value), dtype=np.uint8)
         self._dirty = []
+        self._logged(None)
+
+    def _logged(self, ids: np.ndarray | None) -> None:
+        """Log the voxels a derivation may have changed (None: any)."""
+        self._log.append(ids)
+        if len(self._log) > _LOG_ENTRIES:
+            drop = len(self._log) - _LOG_ENTRIES // 2
+            del self._log[:drop]
+            self._log_base += drop
 
     def _refresh(self) -> None:
         """Derive the Gaussians of the voxels changed since the last use."""
         if self._dirty:
             ids = self._dirty[0] if len(self._dirty) == 1 else np.unique(np.concatenate(self._dirty))
             self._dirty = []
+            changed = ids
+            if self.line_ratio > 0 and self.line_support > 0:
+                # a line voxel's Gaussian depends on its block: the derivation takes the line
+                # voxels of the blocks around ids too (_update_gaussians, derive_level)
+                around = K.flagged_block_ids(np.ascontiguousarray(self.ijk[ids]), self.table_keys,
+                                             self.table_vals, self.line_support, self._line)
+                changed = np.unique(np.concatenate([ids, around])) if len(around) else ids
             self._update_gaussians(ids)
+            self._logged(changed)
 
     # -- growth -------------------------------------------------------------------------
     def _reserve(self, n_new: int) -> None:
