@@ -99,7 +99,7 @@ def test_gradient_and_hessian_match_finite_differences(small, search):
     def ev(Tp):
         R = np.ascontiguousarray(Tp[:3, :3])
         t = np.ascontiguousarray(Tp[:3, 3])
-        return S.score_derivatives(src, R, t, 1.0, radius, *S.grid_arrays([lvl.kernel_args(search)]),
+        return S.score_derivatives(src, R, t, 1.0, radius, *REF.grid_arrays([lvl.kernel_args(search)]),
                                    d1, d2)
 
     s0, g0, H0, _ = ev(T)
@@ -128,14 +128,14 @@ def test_kernels_match_numpy_twin(small, search):
     radius = 1.0 if search == "RADIUS" else 0.0
     T = T_from_xyzrpy(0.3, 0.2, -0.05, 0.02, 0.01, -0.1)
     R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
-    s, g, H, nb = S.score_derivatives(src, R, t, 1.0, radius, *S.grid_arrays([lvl.kernel_args(search)]),
+    s, g, H, nb = S.score_derivatives(src, R, t, 1.0, radius, *REF.grid_arrays([lvl.kernel_args(search)]),
                                       d1, d2)
     rs, rg, rH, rnb = REF.score_derivatives_ref(src, R, t, lvl, off, radius, d1, d2)
     assert nb == rnb and nb > 0.5 * len(src)
     assert s == pytest.approx(rs, rel=1e-10)
     assert np.allclose(g, rg, rtol=1e-9, atol=1e-9 * np.abs(rg).max())
     assert np.allclose(H, rH, rtol=1e-9, atol=1e-9 * np.abs(rH).max())
-    km = S.score_metrics(src, R, t, 1.0, radius, *S.grid_arrays([lvl.kernel_args(search)]), d1, d2)
+    km = S.score_metrics(src, R, t, 1.0, radius, *REF.grid_arrays([lvl.kernel_args(search)]), d1, d2)
     rm = REF.score_metrics_ref(src, R, t, lvl, off, radius, d1, d2)
     assert km[2] == rm[2]
     assert np.allclose([km[0], km[1], km[3], km[4]], [rm[0], rm[1], rm[3], rm[4]], rtol=1e-10)
@@ -156,7 +156,7 @@ def test_grid_kernel_matches_numpy_twin_over_overlapping_grids(search):
     T = T_from_xyzrpy(0.3, 0.2, -0.05, 0.02, 0.01, -0.1)
     R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
     s, g, H, nb = S.score_derivatives(src, R, t, 1.0, radius,
-                                      *S.grid_arrays([lvl.kernel_args(search) for lvl in levels]),
+                                      *REF.grid_arrays([lvl.kernel_args(search) for lvl in levels]),
                                       d1, d2)
     rs, rg, rH, rnb = REF.score_derivatives_ref(src, R, t, levels, K.OFFSETS[search], radius, d1, d2)
     assert nb == rnb == REF.score_derivatives_ref(src, R, t, levels[0], K.OFFSETS[search], radius,

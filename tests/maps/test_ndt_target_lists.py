@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from v2imap.maps import _reference as R
 from v2imap.maps import _score_kernels as S
 from v2imap.maps import _target_lists as TL
 from v2imap.maps import voxel_gaussians as VG
@@ -27,7 +28,7 @@ def _cells(arrays) -> dict:
 
 
 def _full(levels, search):
-    return S.grid_arrays([lvl.kernel_args(search) for lvl in levels])
+    return R.grid_arrays([lvl.kernel_args(search) for lvl in levels])
 
 
 def _cloud(rng, n, lo, hi):

@@ -311,7 +311,7 @@ def update_cell_lists(ids, ijk, valid, means, icov, table_keys, table_vals, offs
                       cell_vals, base, size, start, gauss, stamp, tick, nc, nl, used, live):
     """Bring the neighbour lists of the cells around voxels ``ids`` up to date in place: the
     lists of :func:`build_neighbor_lists`, with each entry's Gaussian gathered (``gauss`` rows:
-    mean, inverse covariance), in the score kernels' layout (``_score_kernels.grid_arrays``).
+    mean, inverse covariance), in the score kernels' layout (``_reference.grid_arrays``).
 
     One grid's cell table is ``cell_keys[base:base + size]`` / ``cell_vals`` (its cell
     numbers are global: cell c's entries are ``gauss[start[c]:start[c + 1]]``, and

@@ -111,7 +111,7 @@ class _Evaluator:
 
 
 def _grid_arrays(levels: list[VoxelLevel], search: str) -> tuple:
-    """The score kernels' grid arguments of these levels (``_score_kernels.grid_arrays``'
+    """The score kernels' grid arguments of these levels (``_reference.grid_arrays``'
     layout), kept and updated as the levels change (``_target_lists``)."""
     from v2imap.maps._target_lists import grid_lists_arrays
 

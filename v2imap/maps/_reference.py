@@ -11,7 +11,7 @@ import numpy as np
 
 from v2imap.maps._kernels import _BIAS, _MAX_EXPONENT, FIT_LIKELIHOOD
 
-__all__ = ["block_ids_ref", "score_derivatives_ref", "score_metrics_ref", "information_ref"]
+__all__ = ["block_ids_ref", "grid_arrays", "score_derivatives_ref", "score_metrics_ref", "information_ref"]
 
 
 def block_ids_ref(qijk, ijk, support):
@@ -57,6 +57,31 @@ def _skew(v):
     S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
     S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
     return S
+
+
+def grid_arrays(levels_args: list[tuple]) -> tuple:
+    """The arrays ``_score_kernels.score_derivatives`` takes for K grids of one resolution, built
+    whole (the reference of ``_target_lists.GridLists``, which keeps them up to date), from each
+    grid's ``VoxelLevel.kernel_args`` (origin, cell_keys, cell_vals, start, nbr, means, icov):
+    (origins (K,3), table_start (K+1,) int64, cell_keys, cell_vals, start, gauss), the
+    grids' tables and lists one after another (grid g's hash table is
+    ``cell_keys[table_start[g]:table_start[g + 1]]``, cell numbers offset to the
+    concatenation) and ``gauss`` (L, 9): per list entry its voxel's mean and inverse
+    covariance (``means[nbr]``, ``icov[nbr]``), so a cell's Gaussians lie one after another."""
+    origins = np.ascontiguousarray(np.stack([np.asarray(a[0], dtype=np.float64) for a in levels_args]))
+    table_start = np.zeros(len(levels_args) + 1, dtype=np.int64)
+    table_start[1:] = np.cumsum([len(a[1]) for a in levels_args])
+    vals, starts, gauss = [], [], []
+    ncell = nlist = 0
+    for _o, _keys, cv, st, nb, mu, ic in levels_args:
+        vals.append(np.where(cv >= 0, cv + ncell, -1).astype(np.int32))
+        starts.append(st[:-1] + nlist)
+        gauss.append(np.hstack([mu[nb], ic[nb]]))
+        ncell, nlist = ncell + len(st) - 1, nlist + len(nb)
+    starts.append(np.array([nlist], dtype=np.int64))
+    return (origins, table_start, np.concatenate([a[1] for a in levels_args]), np.concatenate(vals),
+            np.concatenate(starts).astype(np.int64),
+            np.ascontiguousarray(np.concatenate(gauss), dtype=np.float64))
 
 
 def score_derivatives_ref(src, R, t, level, offsets, radius, d1, d2):

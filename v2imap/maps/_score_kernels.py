@@ -12,7 +12,7 @@ tables, voxel ids, neighbour lists) and its conventions are :mod:`v2imap.maps._k
 * Reductions: points are split into fixed chunks of ``CHUNK`` points; each chunk is summed
   in index order into its own row and the rows are summed in order afterwards, so results do
   not depend on the number of threads.
-* The score kernels take a resolution's K overlapping grids at once (``grid_arrays``: the
+* The score kernels take a resolution's K overlapping grids at once (``_reference.grid_arrays``: the
   grids' cell tables one after another, and per neighbour-list entry its voxel's mean and
   inverse covariance, ``gauss``); a point is moved once and its Hessian terms assembled once
   from the sum over every grid's neighbours. Their exponentials are ``_exp_neg`` (a
@@ -105,36 +105,12 @@ def _lookup_in(table_keys, table_vals, base, size, ix, iy, iz) -> int:
         h = (h + 1) & mask
 
 
-def grid_arrays(levels_args: list[tuple]) -> tuple:
-    """The arrays :func:`score_derivatives` takes for K grids of one resolution, from each
-    grid's ``VoxelLevel.kernel_args`` (origin, cell_keys, cell_vals, start, nbr, means, icov):
-    (origins (K,3), table_start (K+1,) int64, cell_keys, cell_vals, start, gauss), the
-    grids' tables and lists one after another (grid g's hash table is
-    ``cell_keys[table_start[g]:table_start[g + 1]]``, cell numbers offset to the
-    concatenation) and ``gauss`` (L, 9): per list entry its voxel's mean and inverse
-    covariance (``means[nbr]``, ``icov[nbr]``), so a cell's Gaussians lie one after another."""
-    origins = np.ascontiguousarray(np.stack([np.asarray(a[0], dtype=np.float64) for a in levels_args]))
-    table_start = np.zeros(len(levels_args) + 1, dtype=np.int64)
-    table_start[1:] = np.cumsum([len(a[1]) for a in levels_args])
-    vals, starts, gauss = [], [], []
-    ncell = nlist = 0
-    for _o, _keys, cv, st, nb, mu, ic in levels_args:
-        vals.append(np.where(cv >= 0, cv + ncell, -1).astype(np.int32))
-        starts.append(st[:-1] + nlist)
-        gauss.append(np.hstack([mu[nb], ic[nb]]))
-        ncell, nlist = ncell + len(st) - 1, nlist + len(nb)
-    starts.append(np.array([nlist], dtype=np.int64))
-    return (origins, table_start, np.concatenate([a[1] for a in levels_args]), np.concatenate(vals),
-            np.concatenate(starts).astype(np.int64),
-            np.ascontiguousarray(np.concatenate(gauss), dtype=np.float64))
-
-
 # kept flat: a numba kernel's parallel inner loop; splitting it would cost calls and allocations per point
 @njit(cache=True, parallel=True, fastmath={"contract"})
 def score_derivatives(src, R, t, res, radius, origins, table_start, cell_keys, cell_vals, start,
                       gauss, d1, d2):
     """Score, gradient (6) and Hessian (6,6) of the NDT score at pose (R, t), summed over K
-    grids of one resolution (``grid_arrays``; K = 1: one level).
+    grids of one resolution (``_reference.grid_arrays``'s layout; K = 1: one level).
 
     Returns (score, gradient, hessian, points with a neighbour in the first grid). Per point
     the neighbour terms of every grid are gathered first, s = Σ w C q and
@@ -358,7 +334,7 @@ def score_metrics(src, R, t, res, radius, origins, table_start, cell_keys, cell_
     Σ over those points of the squared distance to the nearest neighbour-voxel mean;
     lever2_sum = Σ over those points of |R x|²; n_fit = how many of those points have a
     best single-voxel likelihood exp(-d2/2 q^T C q) above ``FIT_LIKELIHOOD``. The arrays are
-    :func:`score_derivatives`' (``grid_arrays``); only the first grid is scored. Per block of
+    :func:`score_derivatives`' (``_reference.grid_arrays``); only the first grid is scored. Per block of
     ``SUB`` points the exponents are gathered first, then their exponentials taken in one
     branch-free (vectorised) pass."""
     n = src.shape[0]
