@@ -1,7 +1,7 @@
 """The score kernels' arrays of an NDT target's grids, kept up to date as the target grows.
 
 The score kernels read, per resolution, the overlapping grids' cell tables and per cell its
-neighbour voxels' Gaussians one after another (``_score_kernels.grid_arrays``). A map that
+neighbour voxels' Gaussians one after another (``_reference.grid_arrays``). A map that
 grows by keyframes changes the Gaussians of a small part of its voxels each time; rebuilding
 every cell's list and gathering every Gaussian again would cost time in proportion to the
 whole map. :class:`GridLists` instead rebuilds only the lists of the cells around the voxels
@@ -37,7 +37,7 @@ def _pow2(n: int) -> int:
 
 
 class GridLists:
-    """The score kernels' arrays (``_score_kernels.grid_arrays``' layout) of K grids of one
+    """The score kernels' arrays (``_reference.grid_arrays``' layout) of K grids of one
     resolution for one neighbour search, updated from the levels' change logs.
 
     The levels are passed to every call rather than kept (the cache holding this object is
