@@ -18,7 +18,7 @@ from v2imap.detect.background_config import BackgroundConfig
 from v2imap.detect.free_space import FreeSpace
 
 __all__ = ["ClassPrior", "CLASS_PRIORS", "VEHICLES", "MAX_VISIBLE", "fit_lshape", "classify_size",
-           "box_from_cluster", "static_vehicle", "cabin_profile", "inside_box", "points_over_top"]
+           "box_from_cluster", "static_vehicle", "cabin_profile", "profile_of_tops", "slice_tops", "inside_box", "points_over_top"]
 
 
 @dataclass(frozen=True)
@@ -357,20 +357,29 @@ def cabin_profile(pts: np.ndarray, ground_z: float, yaw: float, band: float = 0.
     (a van's bonnet, a truck's cab before its box) are lower than the roof —, so a vehicle
     seen along its length has a step and a roof over part of it; a cluster seen over less
     than two slices has no profile (step 0, share 1)."""
-    p = np.asarray(pts, dtype=np.float64)
-    u = p[:, :2] @ np.array([np.cos(yaw), np.sin(yaw)])
-    rel = p[:, 2] - ground_z
-    n = int(np.ceil(np.ptp(u) / slice_len)) if len(u) else 0
-    if n < 2:
+    return profile_of_tops(slice_tops(pts, ground_z, yaw, slice_len), band)
+
+
+def profile_of_tops(tops: np.ndarray, band: float = 0.15) -> tuple[float, float]:
+    """:func:`cabin_profile` from the slices' tops (:func:`slice_tops`)."""
+    if len(tops) < 2:
         return 0.0, 1.0
+    top = float(tops.max())
+    return top - float(min(tops[0], tops[-1])), float(np.mean(tops >= top - band))
+
+
+def slice_tops(pts: np.ndarray, ground_z: float, yaw: float, slice_len: float = 0.4) -> np.ndarray:
+    """The highest point's height above ``ground_z`` of each ``slice_len`` slice along the
+    heading ``yaw`` that holds a point of ``pts`` ``(N, 3)``, in order along it."""
+    p = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros(0)
+    u = p[:, :2] @ np.array([np.cos(yaw), np.sin(yaw)])
+    n = max(int(np.ceil(np.ptp(u) / slice_len)), 1)
     k = np.minimum(((u - u.min()) / slice_len).astype(np.int64), n - 1)
     top_per = np.full(n, -np.inf)
-    np.maximum.at(top_per, k, rel)
-    seen = np.isfinite(top_per)
-    top = float(rel.max())
-    roof_share = float(np.mean(top_per[seen] >= top - band))
-    step = top - float(min(top_per[seen][0], top_per[seen][-1]))
-    return step, roof_share
+    np.maximum.at(top_per, k, p[:, 2] - ground_z)
+    return top_per[np.isfinite(top_per)]
 
 
 def inside_box(box: Box3D, pts_xy: np.ndarray, margin: float) -> np.ndarray:

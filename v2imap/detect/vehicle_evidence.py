@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from v2imap.core.errors import InputError, ModelError
-from v2imap.detect.boxfit import cabin_profile, points_over_top
+from v2imap.detect.boxfit import points_over_top, profile_of_tops, slice_tops
 
 if TYPE_CHECKING:
     from v2imap.core.boxes import Box3D
@@ -102,15 +102,8 @@ def body_features(box: Box3D, pts: np.ndarray, ground_z: float, sensor_xyz: np.n
     v = -p[:, 0] * s + p[:, 1] * c
     d = np.asarray(sensor_xyz, dtype=np.float64)[:3] - np.r_[box.center_xyz[:2], ground_z]
     rng = float(np.hypot(d[0], d[1]))
-    step, roof_share = cabin_profile(p, ground_z, box.yaw)
-    n_sl = max(int(np.ceil(np.ptp(u) / _SLICE)) if len(u) else 1, 1)
-    k = np.minimum(((u - u.min()) / _SLICE).astype(np.int64), n_sl - 1) if len(u) else np.zeros(0, int)
-    top_per = np.full(n_sl, np.nan)
-    if len(k):
-        tp = np.full(n_sl, -np.inf)
-        np.maximum.at(tp, k, rel)
-        top_per = np.where(np.isfinite(tp), tp, np.nan)
-    seen_top = top_per[np.isfinite(top_per)]
+    seen_top = slice_tops(p, ground_z, box.yaw, _SLICE)
+    step, roof_share = profile_of_tops(seen_top)
     top_spread = float(np.std(seen_top) / h) if len(seen_top) > 1 else 0.0
     low_share, low_slices = _ground_contact(u, v, rel, c, s, low)
     face = rel < 0.6 * top
