@@ -229,6 +229,21 @@ def _voxel_seen(i, sum_xyz, count, R, t, img, r_far, rows_before, el_min, el_res
                          margin_per_m, min_range, max_window)
 
 
+@njit(cache=True, inline="always")
+def _count_miss(i, frame, last_hit, misses, misses_since_hit, sum_xyz, count, R, t, img, r_far,
+                rows_before, el_min, el_res, az_res, voxel, margin, margin_per_m, min_range,
+                max_window):
+    """1 after counting a miss for voxel ``i`` (in place) when this frame did not hit it and
+    saw through it (:func:`_voxel_seen`), else 0."""
+    if last_hit[i] != frame and _voxel_seen(i, sum_xyz, count, R, t, img, r_far, rows_before,
+                                            el_min, el_res, az_res, voxel, margin, margin_per_m,
+                                            min_range, max_window):
+        misses[i] += 1
+        misses_since_hit[i] += 1
+        return 1
+    return 0
+
+
 @njit(cache=True)
 def carve_store(sum_xyz, count, last_hit, n, frame, misses, misses_since_hit, R, t, img, el_min,
                 el_res, az_res, voxel, margin, margin_per_m, min_range, max_window):
@@ -238,12 +253,9 @@ def carve_store(sum_xyz, count, last_hit, n, frame, misses, misses_since_hit, R,
     r_far, rows_before = _image_extent(img)
     carved = 0
     for i in range(n):
-        if last_hit[i] != frame and _voxel_seen(i, sum_xyz, count, R, t, img, r_far, rows_before,
-                                                el_min, el_res, az_res, voxel, margin,
-                                                margin_per_m, min_range, max_window):
-            misses[i] += 1
-            misses_since_hit[i] += 1
-            carved += 1
+        carved += _count_miss(i, frame, last_hit, misses, misses_since_hit, sum_xyz, count, R, t,
+                              img, r_far, rows_before, el_min, el_res, az_res, voxel, margin,
+                              margin_per_m, min_range, max_window)
     return carved
 
 
@@ -573,18 +585,11 @@ def carve_blocks(sum_xyz, count, last_hit, n, frame, misses, misses_since_hit, R
             skipped += start[b + 1] - start[b]
             continue
         for j in range(start[b], start[b + 1]):
-            i = vox[j]
-            if last_hit[i] != frame and _voxel_seen(i, sum_xyz, count, R, t, img, r_far,
-                                                    rows_before, el_min, el_res, az_res, voxel,
-                                                    margin, margin_per_m, min_range, max_window):
-                misses[i] += 1
-                misses_since_hit[i] += 1
-                carved += 1
+            carved += _count_miss(vox[j], frame, last_hit, misses, misses_since_hit, sum_xyz,
+                                  count, R, t, img, r_far, rows_before, el_min, el_res, az_res,
+                                  voxel, margin, margin_per_m, min_range, max_window)
     for i in range(n_indexed, n):
-        if last_hit[i] != frame and _voxel_seen(i, sum_xyz, count, R, t, img, r_far, rows_before,
-                                                el_min, el_res, az_res, voxel, margin,
-                                                margin_per_m, min_range, max_window):
-            misses[i] += 1
-            misses_since_hit[i] += 1
-            carved += 1
+        carved += _count_miss(i, frame, last_hit, misses, misses_since_hit, sum_xyz, count, R, t,
+                              img, r_far, rows_before, el_min, el_res, az_res, voxel, margin,
+                              margin_per_m, min_range, max_window)
     return carved, skipped

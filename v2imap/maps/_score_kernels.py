@@ -89,6 +89,15 @@ def _exp_neg_array(x):
 
 
 @njit(cache=True, inline="always")
+def _longest_list(start) -> int:
+    """The most entries of one cell's list (``start``: the lists' bounds)."""
+    longest = 0
+    for c in range(start.shape[0] - 1):
+        longest = max(longest, start[c + 1] - start[c])
+    return longest
+
+
+@njit(cache=True, inline="always")
 def _lookup_in(table_keys, table_vals, base, size, ix, iy, iz) -> int:
     """``_lookup`` in the table of ``size`` slots stored from ``base`` on in the arrays."""
     if ix < -_BIAS or ix >= _BIAS or iy < -_BIAS or iy >= _BIAS or iz < -_BIAS or iz >= _BIAS:
@@ -126,9 +135,7 @@ def score_derivatives(src, R, t, res, radius, origins, table_start, cell_keys, c
     part = np.zeros((nchunks, 29))
     inv_res = 1.0 / res
     radius2 = radius * radius
-    longest = 0
-    for c in range(start.shape[0] - 1):
-        longest = max(longest, start[c + 1] - start[c])
+    longest = _longest_list(start)
     cap = max(SUB * ng * longest, 1)
     for c in prange(nchunks):
         buf = np.empty((13, cap))
@@ -345,9 +352,7 @@ def score_metrics(src, R, t, res, radius, origins, table_start, cell_keys, cell_
     radius2 = radius * radius
     o0, o1, o2 = origins[0, 0], origins[0, 1], origins[0, 2]
     size0 = table_start[1] - table_start[0]
-    longest = 0
-    for c in range(start.shape[0] - 1):
-        longest = max(longest, start[c + 1] - start[c])
+    longest = _longest_list(start)
     cap = max(SUB * longest, 1)
     for c in prange(nchunks):
         buf = np.empty((3, cap))
