@@ -16,7 +16,7 @@ the project's tuning worlds; held-out seeds (1000 and up) and the families ``ske
 
 Run::
 
-    .venv/bin/python training/train_vehicle_evidence.py --cache /tmp/vehicle_evidence
+    .venv/bin/python training/train_vehicle_evidence.py   # features cached in ~/.cache/v2imap
 """
 
 from __future__ import annotations
@@ -239,7 +239,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=45, help="frames simulated per recording")
     ap.add_argument("--every", type=int, default=3, help="detect in every k-th frame")
-    ap.add_argument("--cache", type=Path, help="folder for the harvested features")
+    ap.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "v2imap" / "vehicle_evidence",
+                    help="folder for the harvested features (default: ~/.cache/v2imap/vehicle_evidence)")
+    ap.add_argument("--no-cache", dest="cache", action="store_const", const=None,
+                    help="harvest again without reading or writing the cache")
     ap.add_argument("--out", type=Path, default=BUILTIN_MODEL, help="the .onnx file written")
     ap.add_argument("--worlds", nargs="+", default=[f"{w}:{a}-{b}" for w, a, b in TRAINING],
                     help="WORLD:FIRST-LAST seed ranges")
